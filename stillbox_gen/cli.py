@@ -46,6 +46,9 @@ def _add_generate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-step", type=float, help="seconds between frames")
     p.add_argument("--displacement", type=float, nargs="+", metavar="M",
                    help="metres per frame: one value (fixed) or MIN MAX")
+    p.add_argument("--max-heading", type=float, metavar="DEG",
+                   help="largest angle between the motion and frame 0's optical axis "
+                        "(180 = any direction, the default; 30 = mostly forward)")
     p.add_argument("--rotation", choices=["off", "range", "fixed"], help="rotation mode")
     p.add_argument("--angular-speed", type=float, nargs="+", metavar="RAD_S",
                    help="rad/s: one value with --rotation fixed, MIN MAX with --rotation range")
@@ -110,7 +113,8 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
         ov["scene_counts"] = tuple(FULL_SCENE_COUNTS[r] for r in res)
         ov["num_scenes"] = max(ov["scene_counts"])
     for flag, key in [("frames", "trajectory.num_frames"), ("time_step", "trajectory.time_step"),
-                      ("rotation", "trajectory.rotation"), ("fov", "render.hfov_deg"),
+                      ("rotation", "trajectory.rotation"),
+                      ("max_heading", "trajectory.max_heading_deg"), ("fov", "render.hfov_deg"),
                       ("shading", "render.shading"), ("backend", "render.backend"),
                       ("image_format", "output.image_format"),
                       ("jpeg_quality", "output.jpeg_quality"),

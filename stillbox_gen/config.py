@@ -62,6 +62,10 @@ class TrajectoryConfig:
     rotation: str = "off"  # "off" | "range" (|w| ~ U(range)) | "fixed" (|w| = value)
     angular_speed_range: tuple[float, float] = (0.0, 0.0)  # rad/s, used by "range"
     angular_speed: float = 0.0  # rad/s, used by "fixed"
+    # Largest angle (degrees) between the translation direction and frame 0's optical axis
+    # (+z). 180 = any direction, uniform on the sphere (Still Box); e.g. 30 gives the mostly
+    # forward motion of car or drone footage (uniform on the spherical cap).
+    max_heading_deg: float = 180.0
 
 
 @dataclass(frozen=True)
@@ -276,6 +280,12 @@ def _validate(c: GeneratorConfig) -> None:
         f"choose from {ROTATION_MODES}",
     )
     _check_range("trajectory.angular_speed_range", t.angular_speed_range, 0.0)
+    _check(
+        0.0 <= t.max_heading_deg <= 180.0,
+        "trajectory.max_heading_deg",
+        t.max_heading_deg,
+        "must be in [0, 180] degrees",
+    )
     _check(
         t.angular_speed >= 0 and math.isfinite(t.angular_speed),
         "trajectory.angular_speed",

@@ -128,6 +128,20 @@ def random_unit_vector(rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
+def random_direction_in_cone(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
+    """Uniform direction on the spherical cap within ``max_angle_deg`` of +z, ``(3,) float64``.
+
+    180 degrees is the whole sphere and uses :func:`random_unit_vector` (the same draws as
+    before the cap existed, so datasets generated without it stay reproducible)."""
+    if max_angle_deg >= 180.0:
+        return random_unit_vector(rng)
+    u, v = rng.uniform(size=2)
+    cos_t = 1.0 - u * (1.0 - math.cos(math.radians(max_angle_deg)))
+    sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+    phi = 2.0 * math.pi * v
+    return np.array([sin_t * math.cos(phi), sin_t * math.sin(phi), cos_t])
+
+
 def focal_from_fov(width: int, hfov_deg: float) -> float:
     """Focal length in pixels: ``f = W / (2 tan(hfov / 2))``."""
     return width / (2.0 * math.tan(math.radians(hfov_deg) / 2.0))

@@ -10,7 +10,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import TrajectoryConfig
-from .geometry import make_transform, quat_from_matrix, random_unit_vector, so3_exp
+from .geometry import (
+    make_transform,
+    quat_from_matrix,
+    random_direction_in_cone,
+    random_unit_vector,
+    so3_exp,
+)
 
 
 @dataclass(frozen=True)
@@ -69,7 +75,7 @@ class Motion:
 def sample_motion(rng: np.random.Generator, cfg: TrajectoryConfig) -> Motion:
     """Draw one motion. Translation is drawn first and always with the same number of draws,
     so changing only the rotation settings keeps the translation (controlled studies)."""
-    direction = random_unit_vector(rng)
+    direction = random_direction_in_cone(rng, cfg.max_heading_deg)
     lo, hi = cfg.displacement_range
     displacement = float(rng.uniform(lo, hi)) if hi > lo else float(lo)
     velocity = direction * displacement / cfg.time_step

@@ -15,6 +15,7 @@ CASES = [
     (["--frames", "1"], "trajectory.num_frames=1"),
     (["--resolutions", "0"], "render.resolutions"),
     (["--fov", "200"], "render.hfov_deg=200"),
+    (["--max-heading", "190"], "trajectory.max_heading_deg=190"),
     (["--set", "scene.box_extent_range=[1,1]"], "box"),  # camera path cannot fit
     (["--set", "scene.primitive_size_range=[200,300]"], "primitive"),  # objects cannot fit
     (["--set", "no.such=1"], "unknown config key 'no.such'"),

@@ -82,6 +82,28 @@ def test_motion_model_known_answer():
     assert m.displacement_per_frame == pytest.approx(0.1 * math.sqrt(5))
 
 
+def test_heading_cap_bounds_the_motion_direction_and_fills_the_cap():
+    """``max_heading_deg`` keeps every direction within the cap around +z (frame 0's optical
+    axis) and is uniform on it: the mean cosine of a uniform cap of half-angle a is
+    (1 + cos a) / 2. 180 degrees keeps the historical draws (old datasets reproduce)."""
+    cap = 30.0
+    cfg = TrajectoryConfig(max_heading_deg=cap)
+    dirs = np.stack([
+        sample_motion(np.random.default_rng(s), cfg).velocity for s in range(2000)
+    ])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    cos = dirs[:, 2]
+    assert cos.min() >= math.cos(math.radians(cap)) - 1e-12
+    assert np.mean(cos) == pytest.approx((1 + math.cos(math.radians(cap))) / 2, abs=0.005)
+    assert abs(np.mean(dirs[:, 0])) < 0.02 and abs(np.mean(dirs[:, 1])) < 0.02  # no azimuth bias
+    rng_a, rng_b = np.random.default_rng(3), np.random.default_rng(3)
+    v = rng_b.normal(size=3)
+    np.testing.assert_allclose(
+        sample_motion(rng_a, TrajectoryConfig()).velocity / 1.0,
+        v / np.linalg.norm(v) * 0.1 / 0.1,
+    )
+
+
 def test_rotation_settings_do_not_change_translation():
     """Controlled studies: only the angular speed changes between rotation levels."""
     base = dict(num_frames=10, time_step=0.1, displacement_range=(0.1, 0.1))
