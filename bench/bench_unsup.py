@@ -91,13 +91,16 @@ def learning_check(a) -> None:
         subprocess.run([sys.executable, "-m", "stillbox_gen", "generate", "--preset",
                         a.preset, "--scenes", str(a.scenes), "--frames", str(a.frames_per_scene),
                         "--scenes-per-shard", "10", "--seed", str(a.seed),
+                        "--max-heading", str(a.max_heading),
                         "--out", str(out / "data"), "--quiet", "--workers", "1"], check=True)
     root = out / "data" / "64"
     sets = dict(kv.split("=", 1) for kv in a.set)
     opts = UnsupervisedOptions(supervise_rotation=a.supervise_rotation,
+                               supervise_translation=a.supervise_translation,
                                **{k: type(getattr(UnsupervisedOptions(), k))(v)
                                   for k, v in sets.items()})
     tag = "sup_rot" if a.supervise_rotation else "unsup"
+    tag += "_sup_trans" if a.supervise_translation else ""
     tag += "".join(f"_{k}{v}" for k, v in sets.items()) + ("_init" if a.init else "")
     tag += "_freezebn" if a.freeze_bn else ""
     cfg = RunConfig(method="unsupervised", data=DataConfig(root=str(root), workers=0),
@@ -155,6 +158,11 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0 = default)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--supervise-rotation", action="store_true")
+    ap.add_argument("--supervise-translation", action="store_true",
+                    help="learning check: warp with the GT translation direction (isolates "
+                         "DepthNet's photometric learning from PoseNet's)")
+    ap.add_argument("--max-heading", type=float, default=180.0,
+                    help="learning check: generate motion within this angle of +z (degrees)")
     ap.add_argument("--learn", help="run the learning check in this folder instead")
     ap.add_argument("--scenes", type=int, default=200)
     ap.add_argument("--preset", default="stillbox-rot", help="learning check: dataset preset")

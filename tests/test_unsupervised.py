@@ -24,6 +24,7 @@ from trainer.unsupervised import (
     forward,
     gt_relative_poses,
     normalize_translations,
+    other_positions,
 )
 
 
@@ -127,6 +128,35 @@ def test_gt_stabilisation_uses_the_gt_rotation(tiny_root):
     n = f.T_pred[b, batch.ref, :3, 3].norm(dim=-1)  # PoseNet's raw |t_ref| (before the scaling)
     want_norm = 0.3 * n / (cfg.options.norm_eps + n)
     assert torch.allclose(f.T_warp[b, batch.ref, :3, 3].norm(dim=-1), want_norm, rtol=1e-4)
+
+
+def test_translation_supervision_warps_with_the_gt_direction(tiny_root):
+    """--supervise-translation: the warp's translations are the GT ones (normalised to D0 at
+    the reference), the rotation stays the GT one, and the loss knows PoseNet's direction."""
+    cfg = _cfg(tiny_root, supervise_rotation=True, supervise_translation=True)
+    m, batch = _fixed_batch(cfg, 2)
+    torch.manual_seed(0)
+    f = forward(m.build_models(cfg), batch, cfg.options, 0.3)
+    b = torch.arange(2)
+    T_gt = gt_relative_poses(batch.poses, batch.tgt)
+    s = 0.3 / (cfg.options.norm_eps + T_gt[b, batch.ref, :3, 3].norm(dim=-1))
+    assert torch.allclose(f.T_warp[..., :3, 3], T_gt[..., :3, 3] * s[:, None, None], atol=1e-5)
+    assert torch.allclose(f.T_warp[..., :3, :3], T_gt[..., :3, :3], atol=1e-5)
+    o = other_positions(batch.tgt, 3)  # the loss averages every non-target frame
+    cos = torch.nn.functional.cosine_similarity(f.T_pred[b[:, None], o, :3, 3],
+                                                T_gt[b[:, None], o, :3, 3], dim=-1)
+    assert 0.0 < float(f.trans_loss) < 2.0
+    assert torch.allclose(f.trans_loss, (1 - cos).mean(), atol=1e-6)
+
+
+def test_translation_supervision_trains_posenet_direction(tiny_root):
+    cfg = _cfg(tiny_root, supervise_rotation=True, supervise_translation=True,
+               translation_loss_weight=10.0)
+    _, batch = _fixed_batch(cfg, 2)
+    logs = _train(cfg, batch, 12, 1e-3)
+    err = [x["trans_dir_err"] for x in logs]
+    assert "trans_loss" in logs[0]
+    assert sum(err[-3:]) / 3 < 0.6 * err[0], [round(e, 3) for e in err]
 
 
 def _train(cfg, batch, steps, lr):
@@ -259,3 +289,5 @@ def test_rotation_supervision_on_footage_needs_orientation_files(tmp_path):
     with pytest.raises(ConfigError, match="orientation.txt"):
         m.train_datasets(_cfg(bare, supervise_rotation=True))
     m.train_datasets(_cfg(bare))  # fine without rotation supervision
+    with pytest.raises(ConfigError, match="poses.txt"):  # an IMU gives no translation
+        m.train_datasets(_cfg(with_imu, supervise_rotation=True, supervise_translation=True))

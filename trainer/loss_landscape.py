@@ -60,6 +60,6 @@ def loss_at_depth(batch: SequenceBatch, depth: torch.Tensor, o: UnsupervisedOpti
               for s in range(5)]
     f = Forward(T, normalize_translations(T, batch.ref, D0, o.norm_eps), depths,
                 imgs[b, batch.ref], imgs[b, batch.tgt], other_positions(batch.tgt, N),
-                imgs.new_zeros(()))
+                imgs.new_zeros(()), imgs.new_zeros(()))
     total, photos, smooths = reconstruction_losses(f, imgs, batch.K.float(), o)
     return {"total": float(total), "photo": float(photos[0]), "smooth": float(smooths[0])}

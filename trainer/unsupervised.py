@@ -49,6 +49,11 @@ class UnsupervisedOptions:
     rotation_loss_weight: float = _f(10.0, "with --supervise-rotation: weight of the L1 loss "
                                            "(rad) of PoseNet's rotation vectors vs GT (0 = no "
                                            "rotation head)")
+    supervise_translation: bool = _f(False, "warp with the GT/odometry translation direction "
+                                            "(|t| is normalised away); PoseNet's translation is "
+                                            "trained on it by a cosine loss")
+    translation_loss_weight: float = _f(1.0, "with --supervise-translation: weight of PoseNet's "
+                                             "1 - cos(t, t_GT) (0 = PoseNet not trained)")
     ssim_alpha: float = _f(0.075, "alpha in L1 - alpha * SSIM (3x3 Gaussian windows)")
     smooth_weight: float = _f(3.0, "lambda, weight of the smoothness term")
     smoothness: str = _f("laplacian", "paper: depth Laplacian / mean depth, edge-weighted; "
@@ -110,6 +115,7 @@ class Forward(NamedTuple):
     tgt_img: torch.Tensor  # (B, 3, H, W)
     others: torch.Tensor  # (B, N-1) long: frame positions i != t
     rot_loss: torch.Tensor  # supervised rotation loss (0 unless supervise_rotation)
+    trans_loss: torch.Tensor  # supervised translation loss (0 unless supervise_translation)
 
 
 def _fp32(x: torch.Tensor):
@@ -148,11 +154,12 @@ def other_positions(tgt: torch.Tensor, N: int) -> torch.Tensor:
 
 
 def _poses(vec, batch, o: UnsupervisedOptions, tgt, ref, gt_stab: bool):
-    """PoseNet vectors -> (T_pred, T_used for warping, R_stab, supervised rotation loss)."""
+    """PoseNet vectors -> (T_pred, T_used for warping, R_stab, supervised rotation loss,
+    supervised translation loss)."""
     b = torch.arange(vec.shape[0], device=vec.device)
     T_i_a = pose_matrices(vec)  # anchor a = last frame
     T_pred = relative_to_target(T_i_a, tgt)
-    rot_loss = vec.new_zeros(())
+    rot_loss = trans_loss = vec.new_zeros(())
     T_used = T_gtrot = T_pred
     if o.supervise_rotation or gt_stab:
         if not bool(batch.has_rotation.all()):
@@ -168,7 +175,18 @@ def _poses(vec, batch, o: UnsupervisedOptions, tgt, ref, gt_stab: bool):
             if o.posenet_rotation:  # L1 on rotation vectors (rad), the N-1 non-anchor frames
                 rot_loss = (vec[:, :-1, 3:] - G.so3_log(R_gt_i_a[:, :-1])).abs().sum(-1).mean()
     R_stab = (T_gtrot if gt_stab else T_pred)[b, ref, :3, :3]
-    return T_pred, T_used, R_stab, rot_loss
+    if o.supervise_translation:
+        if not bool(batch.has_translation.all()):
+            raise ValueError("translation supervision needs measured translations "
+                             "(a poses.txt per footage scene)")
+        t_gt = gt_relative_poses(batch.poses.float(), tgt)[..., :3, 3]  # (B, N, 3)
+        T_used = T_used.clone()
+        T_used[..., :3, 3] = t_gt
+        others = other_positions(tgt, vec.shape[1])[..., None].expand(-1, -1, 3)
+        cos = F.cosine_similarity(T_pred[..., :3, 3].gather(1, others), t_gt.gather(1, others),
+                                  dim=-1, eps=1e-12)
+        trans_loss = (1.0 - cos).mean()
+    return T_pred, T_used, R_stab, rot_loss, trans_loss
 
 
 def forward(models, batch: SequenceBatch, o: UnsupervisedOptions, D0: float,
@@ -185,14 +203,14 @@ def forward(models, batch: SequenceBatch, o: UnsupervisedOptions, D0: float,
 
     vec = models["posenet"](imgs).float()  # (B, N, 6) [t, rotvec] of T_i_a
     with _fp32(imgs):
-        T_pred, T_used, R_stab, rot_loss = _poses(vec, batch, o, tgt, ref, gt_stab)
+        T_pred, T_used, R_stab, rot_loss, trans_loss = _poses(vec, batch, o, tgt, ref, gt_stab)
         ref_stab, _ = G.rotation_warp(imgs[b, ref], R_stab, K)
     tgt_img = imgs[b, tgt]
     depths = models["depthnet"](torch.cat([ref_stab, tgt_img], dim=1))
     with _fp32(imgs):
         T_warp = normalize_translations(T_used, ref, D0, o.norm_eps)
     return Forward(T_pred, T_warp, [d[:, None].float() for d in depths], ref_stab, tgt_img,
-                   other_positions(tgt, N), rot_loss)
+                   other_positions(tgt, N), rot_loss, trans_loss)
 
 
 def reconstruction_losses(f: Forward, imgs: torch.Tensor, K: torch.Tensor,
@@ -265,10 +283,14 @@ def training_step(models, batch: SequenceBatch, cfg: RunConfig):
     loss, photos, smooths = reconstruction_losses(f, imgs, batch.K.float(), o)
     if o.supervise_rotation:
         loss = loss + o.rotation_loss_weight * f.rot_loss
+    if o.supervise_translation:
+        loss = loss + o.translation_loss_weight * f.trans_loss
     logs = {"loss": loss.detach(), "photo": photos[0].detach(), "smooth": smooths[0].detach(),
             "depth_mean": f.depths[0].detach().mean()}
     if o.supervise_rotation:
         logs["rot_loss"] = f.rot_loss.detach()
+    if o.supervise_translation:
+        logs["trans_loss"] = f.trans_loss.detach()
     for k, v in pose_error_logs(f, batch).items():
         logs[k] = torch.nanmean(v)  # NaN when this batch has no GT (no device sync)
     return loss, logs
@@ -321,11 +343,15 @@ class UnsupervisedMethod:
                                seed=cfg.train.seed, flips=o.flips, **kw)
         val = open_sequences(d.root, d.val_split, o.seq_length, o.frame_gap,
                              with_depth=not footage, **kw)
-        missing = [sc.name for ds in (train, val) for sc in getattr(ds, "scenes", [])
-                   if sc.rotations is None]
-        if o.supervise_rotation and missing:
+        scenes = [sc for ds in (train, val) for sc in getattr(ds, "scenes", [])]
+        no_rot = [sc.name for sc in scenes if sc.rotations is None]
+        if o.supervise_rotation and no_rot:
             raise ConfigError(f"--supervise-rotation needs orientation.txt (or poses.txt) in "
-                              f"every footage scene; missing in {missing[0]!r}")
+                              f"every footage scene; missing in {no_rot[0]!r}")
+        no_t = [sc.name for sc in scenes if sc.translations is None]
+        if o.supervise_translation and no_t:
+            raise ConfigError(f"--supervise-translation needs poses.txt in every footage "
+                              f"scene; missing in {no_t[0]!r}")
         return train, val
 
     def training_step(self, models, batch, cfg):
