@@ -140,6 +140,9 @@ def learning_check(a) -> None:
     res["train_seconds"], res["steps"], res["options"] = train_s, a.train_steps, vars(opts)
     (out / f"{tag}.json").write_text(json.dumps(res, indent=2, default=str))
     print(format_unsupervised_table(res))
+    c = res["constant_median"]
+    print(f"constant (each target's median GT): Abs Rel {c['abs_rel']:.3f}, RMSE log "
+          f"{c['rmse_log']:.3f}, a1 {c['a1']:.3f}, RMSE {c['rmse']:.3f}")
     for k, v in res["depthnet_pairs_pose_scale"].items():
         print(f"DepthNet alone, GT-stabilised (i, i+3) pairs, pose scale, {k}: Abs Rel "
               f"{v['abs_rel']:.3f}, a1 {v['a1']:.3f}")

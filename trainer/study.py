@@ -250,7 +250,7 @@ def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
         ds = torch.utils.data.Subset(ds, sorted(set(keep.tolist())))
     accs = {(mode, s): MetricAccumulator() for mode in m.modes for s in SCALES}
     o = m.cfg.options if m.cfg.method == "unsupervised" else UnsupervisedOptions()
-    o_pose = dataclasses.replace(o, supervise_rotation=False)
+    o_pose = dataclasses.replace(o, supervise_rotation=False, supervise_translation=False)
     models = {"depthnet": m.depthnet, "posenet": m.posenet}
     rot_err, pairs = [], 0
     for batch in eval_loader(ds, batch_size, 0):
