@@ -145,7 +145,7 @@ def test_translation_supervision_warps_with_the_gt_direction(tiny_root):
     o = other_positions(batch.tgt, 3)  # the loss averages every non-target frame
     cos = torch.nn.functional.cosine_similarity(f.T_pred[b[:, None], o, :3, 3],
                                                 T_gt[b[:, None], o, :3, 3], dim=-1)
-    assert 0.0 < float(f.trans_loss) < 2.0
+    assert 0.0 < float(f.trans_loss.detach()) < 2.0
     assert torch.allclose(f.trans_loss, (1 - cos).mean(), atol=1e-6)
 
 
