@@ -1,0 +1,104 @@
+"""Checkpoints written before issue 12 (the Method/eval refactor) still load, and new ones keep
+their layout.
+
+``assets/checkpoint_layout_v1.json`` was recorded from checkpoints that the code BEFORE the
+refactor wrote (``fit``'s config of each method, ``save_checkpoint`` with optimiser state):
+top-level keys, the whole saved run config, every model's tensor names and shapes. A
+checkpoint is rebuilt from it byte for byte in that layout and must load into the current
+methods' models (strictly), give the same run config back, and evaluate; a checkpoint saved
+now must have exactly the recorded layout.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from trainer_fixtures import fake_root  # noqa: F401
+
+from trainer.checkpoint import config_from_checkpoint, load_checkpoint, load_models, save_checkpoint
+from trainer.methods import get_method
+
+
+def _json(x):
+    """As JSON holds it (tuples become lists)."""
+    return json.loads(json.dumps(x))
+
+
+LAYOUT = json.loads((Path(__file__).parent / "assets" / "checkpoint_layout_v1.json").read_text())
+
+
+def _old_checkpoint(path: Path, method: str, root: Path, options="as saved") -> dict:
+    """Write a checkpoint in the recorded v1 layout (random weights of the recorded shapes)."""
+    rec = LAYOUT[method]
+    cfg = copy.deepcopy(rec["config"])
+    cfg["data"]["root"] = str(root)
+    cfg["data"]["workers"] = 0
+    if options != "as saved":
+        cfg["options"] = options
+    gen = torch.Generator().manual_seed(0)
+    models = {n: {k: (torch.zeros(s, dtype=torch.int64) if k.endswith("num_batches_tracked")
+                      else torch.randn(s, generator=gen) * 0.01) for k, s in sd.items()}
+              for n, sd in rec["models"].items()}
+    for sd in models.values():  # positive variances, as BatchNorm keeps them
+        for k in sd:
+            if k.endswith("running_var"):
+                sd[k] = sd[k].abs() + 1.0
+    state = {"format": rec["format"], "method": rec["method"], "config": cfg,
+             "step": rec["step"], "best": 0.5, "models": models, "optimizer": None,
+             "scheduler": None, "extra": {}}
+    assert sorted(state) == rec["keys"]
+    torch.save(state, path)
+    return state
+
+
+@pytest.mark.parametrize("method", ["supervised", "unsupervised"])
+def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, method):  # noqa: F811
+    saved = _old_checkpoint(tmp_path / "old.pt", method, fake_root)
+    state = load_checkpoint(tmp_path / "old.pt")
+    cfg = config_from_checkpoint(state)
+    assert cfg.method == method
+    assert _json(cfg.to_dict()) == saved["config"]  # nothing dropped, renamed or defaulted anew
+    models = get_method(method).build_models(cfg)
+    assert load_models(state, models) == sorted(LAYOUT[method]["models"])
+    for name, model in models.items():
+        for k, v in model.state_dict().items():
+            assert torch.equal(v, saved["models"][name][k].to(v.dtype)), (name, k)
+
+
+def test_a_v1_checkpoint_evaluates(tmp_path, fake_root):  # noqa: F811
+    from trainer.evaluate import evaluate
+
+    _old_checkpoint(tmp_path / "old.pt", "supervised", fake_root)
+    res = evaluate(tmp_path / "old.pt", fake_root, "test", device="cpu")
+    assert res["method"] == "supervised" and res["pairs"] > 0
+    assert res["pose_scale"]["images"] > 0 and res["gt_scale"]["images"] > 0
+
+
+@pytest.mark.parametrize("method", ["supervised", "unsupervised"])
+def test_v1_checkpoints_without_options_get_the_method_defaults(tmp_path, fake_root, method):  # noqa: F811
+    _old_checkpoint(tmp_path / "old.pt", method, fake_root, options=None)
+    cfg = config_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))
+    assert cfg.options == get_method(method).options_class()
+
+
+@pytest.mark.parametrize("method", ["supervised", "unsupervised"])
+def test_checkpoints_saved_now_keep_the_v1_layout(tmp_path, fake_root, method):  # noqa: F811
+    rec = LAYOUT[method]
+    _old_checkpoint(tmp_path / "old.pt", method, fake_root)
+    cfg = config_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))
+    models = get_method(method).build_models(cfg)
+    opt = torch.optim.Adam([p for m in models.values() for p in m.parameters()])
+    save_checkpoint(tmp_path / "new.pt", cfg=cfg, models=models, step=5, best=0.5,
+                    optimizer=opt)
+    raw = torch.load(tmp_path / "new.pt", weights_only=True)
+    assert sorted(raw) == rec["keys"] and raw["format"] == rec["format"]
+    expected = copy.deepcopy(rec["config"])
+    expected["data"].update(root=str(fake_root), workers=0)
+    assert _json(raw["config"]) == expected
+    assert {n: {k: list(v.shape) for k, v in sd.items()} for n, sd in raw["models"].items()} \
+        == rec["models"]
+    assert sorted(raw["optimizer"]) == rec["optimizer_keys"]
