@@ -115,7 +115,7 @@ def _worker_state(job: ShardJob, device_index: int | None):
         import json
 
         from .config import GeneratorConfig
-        from .run import make_bank, make_renderer
+        from .factories import make_bank, make_renderer
 
         cfg = GeneratorConfig.from_dict(json.loads(job.cfg_json))
         bank = make_bank(cfg)
@@ -328,7 +328,9 @@ def run_ray(job: ShardJob, todo, sink: Sink, *, workers: int, address: str | Non
 
     started = False
     if address and not ray.is_initialized():
-        probe_ray_address(address, timeout)
+        problem = probe_ray_address(address, timeout)
+        if problem:
+            raise ExecutorError(problem)
         # Something answers; if it is not Ray, ray.init retries once a second: bound that to
         # the timeout (a value the user exported wins).
         os.environ.setdefault("RAY_gcs_server_port_wait_time_s", str(max(1, int(timeout))))

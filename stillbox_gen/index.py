@@ -8,6 +8,11 @@ stdlib + numpy only (no GL, no torch): the trainer imports it too. Layout (DESIG
     <out>/<resolution>/<shard>/RGB_<scene:04d>_<frame:02d>.jpg
     <out>/<resolution>/<shard>/Depth_<scene:04d>_<frame:02d>.npy   (or .exr)
 
+Writers build every file's content here: :func:`scene_entry` and :func:`shard_metadata`
+(``metadata.json``), :func:`split_list_text`, :func:`dataset_info` (``dataset.json``); the
+reader (:class:`Dataset`, :func:`open_resolution_root`) reads them back. Frame files are
+decoded by :mod:`stillbox_gen.decode` (:func:`load_image`, :func:`load_depth`).
+
 The reader also opens the ORIGINAL Still Box (same layout, fewer keys): missing poses are
 rebuilt from ``speed``, ``time_step`` and ``orientation``; missing K from ``args.fov``.
 
@@ -30,16 +35,13 @@ from typing import Any
 import numpy as np
 
 from . import schema
+from .decode import DatasetError, first_line, load_depth, load_image
 from .geometry import intrinsics_from_fov, invert_transform, make_transform, matrix_from_quat
 from .safepath import check_name, ensure_inside
 
 METADATA_FILE = "metadata.json"
 DATASET_FILE = "dataset.json"
 SPLITS = ("train", "val", "test")
-
-
-class DatasetError(ValueError):
-    """A dataset on disk is missing, malformed or inconsistent (one-line message)."""
 
 
 # ----------------------------------------------------------------------------- names
@@ -122,6 +124,29 @@ def shard_metadata(
     return {"args": args, "scenes": scenes}
 
 
+def dataset_info(*, config: dict, counts: dict[str, dict], splits: dict[str, dict[str, list]],
+                 created: str, last_run: dict | None) -> dict:
+    """``dataset.json`` content (read back by :class:`Dataset`, checked by
+    :func:`schema.dataset_info_problems`): format and versions, the resolved generator config
+    (``GeneratorConfig.to_dict()``), per resolution (keys are the sizes as strings) the
+    ``counts`` (``scenes``, ``shards``, ``frames``, ``split_scenes``) and the shard names of
+    each split, and the run facts ``created`` (ISO 8601 UTC) and ``last_run`` (``frames``,
+    ``seconds``; None) - the only non-deterministic content of a dataset."""
+    from . import FORMAT_VERSION, __version__
+
+    return {
+        "format": "stillbox",
+        "format_version": FORMAT_VERSION,
+        "generator_version": __version__,
+        "config": config,
+        "resolutions": list(config["render"]["resolutions"]),
+        "counts": counts,
+        "splits": splits,
+        "created": created,
+        "last_run": last_run,
+    }
+
+
 # ----------------------------------------------------------------------------- reader
 
 
@@ -185,63 +210,13 @@ class Sequence(SequenceQueries):
         return load_depth(path, self.resolution[::-1])
 
 
-def load_image(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
-    """``(H, W, 3) uint8`` RGB of an image file; ``size`` = the expected ``(W, H)``, checked
-    before decoding (a decompression bomb is refused from its header). DatasetError naming
-    the file when it cannot be read."""
-    from PIL import Image  # local: keeps `import stillbox_gen.index` light
-
-    try:
-        with Image.open(path) as im:
-            if size is not None and tuple(im.size) != tuple(size):
-                raise DatasetError(f"{path}: image is {im.size[0]}x{im.size[1]}, expected "
-                                   f"{size[0]}x{size[1]}")
-            return np.asarray(im.convert("RGB"))
-    except DatasetError:
-        raise
-    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
-        raise DatasetError(f"{path}: image does not decode ({type(e).__name__}: "
-                           f"{_first_line(e)})") from None
-
-
-def load_depth(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """``(H, W) float32`` depth of a ``.npy`` / ``.exr`` file (``shape`` = expected
-    ``(H, W)``). DatasetError naming the file when it cannot be read or has another shape."""
-    path = Path(path)
-    if path.suffix not in schema.DEPTH_SUFFIXES:
-        raise DatasetError(f"unsupported depth file {path}")
-    try:
-        if path.suffix == ".npy":
-            z = np.load(path, allow_pickle=False)
-        else:
-            from .exr import read_exr_depth
-
-            z = read_exr_depth(path)
-    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
-        raise DatasetError(f"{path}: depth does not decode ({type(e).__name__}: "
-                           f"{_first_line(e)})") from None
-    if hasattr(z, "close") and not isinstance(z, np.ndarray):  # an .npz archive named .npy
-        z.close()
-    if not isinstance(z, np.ndarray) or z.ndim != 2 or z.dtype.kind not in "fiu" or (
-            shape is not None and z.shape != tuple(shape)):
-        want = f"({shape[0]}, {shape[1]})" if shape is not None else "(H, W)"
-        raise DatasetError(f"{path}: depth is {getattr(z, 'dtype', '?')} "
-                           f"{getattr(z, 'shape', '?')}, expected numbers of shape {want}")
-    return z.astype(np.float32, copy=False)
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip()
-    return text.splitlines()[0] if text else ""
-
-
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise DatasetError(f"missing {path}") from None
     except (ValueError, RecursionError) as e:  # JSONDecodeError, UnicodeDecodeError
-        raise DatasetError(f"malformed JSON in {path}: {_first_line(e)}") from None
+        raise DatasetError(f"malformed JSON in {path}: {first_line(e)}") from None
     except OSError as e:
         raise DatasetError(f"cannot read {path}: {e.strerror or e}") from None
 
@@ -285,7 +260,7 @@ class ResolutionRoot:
                 try:
                     lines = f.read_text(encoding="utf-8").splitlines()
                 except (OSError, ValueError) as e:
-                    raise DatasetError(f"cannot read {f}: {_first_line(e)}") from None
+                    raise DatasetError(f"cannot read {f}: {first_line(e)}") from None
                 for n, line in enumerate(lines, 1):
                     if line.strip():
                         names.append(check_name(line.strip(), f"{f} line {n}", self.path,

@@ -1,15 +1,20 @@
 """Pure planning and per-scene/per-shard generation: sample -> mesh -> render -> write.
 
 The renderer is passed in (``render.Renderer`` protocol), so the pipeline runs with a fake in
-tests. Scene i depends only on ``(config.seed, i)`` (see :mod:`seeding`).
+tests. Scene i depends only on ``(config.seed, i)`` (see :mod:`seeding`). :func:`render_frames`
+is THE scene -> meshes -> frames step: :func:`generate_shard` writes what it yields, and
+:func:`stillbox_gen.stream.render_scene` keeps it in memory, so streamed frames are the disk's
+by construction.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from . import index
 from .config import GeneratorConfig
@@ -39,6 +44,22 @@ class ShardResult:
     seconds: float
 
 
+@dataclass(frozen=True, eq=False)
+class SceneFrames:
+    """One scene rendered at one resolution (square, ``resolution`` px), before any codec.
+
+    poses ``(N, 4, 4) float64`` T_world_cam (world = frame 0's camera); K ``(3, 3) float64``;
+    rgb ``(N, H, W, 3) uint8``; depth ``(N, H, W) float32`` planar z-depth, metres (0 = no hit).
+    """
+
+    spec: SceneSpec
+    resolution: int
+    K: np.ndarray
+    poses: np.ndarray
+    rgb: np.ndarray
+    depth: np.ndarray
+
+
 def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> SceneSpec:
     """Draw scene ``scene_index``: motion first, then the texture palette, then the scene."""
     rngs = scene_rngs(cfg.seed, scene_index)
@@ -48,6 +69,21 @@ def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> Sc
         rngs.scene, cfg.scene, motion.path_end(), palette, texture_rng=rngs.texture
     )
     return SceneSpec(scene_index, motion, scene)
+
+
+def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, renderer,
+                  resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
+    """Draw scene ``scene_index``, build its meshes once and render every frame at each of
+    ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that order)."""
+    from .meshes import scene_meshes
+
+    spec = build_scene(cfg, scene_index, bank)
+    meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it
+    poses = spec.motion.poses()
+    for r in resolutions:
+        K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
+        rgb, depth = renderer.render_sequence(meshes, poses, K, r, r)
+        yield SceneFrames(spec, r, K, poses, rgb, depth)
 
 
 # ----------------------------------------------------------------------------- planning
@@ -138,12 +174,11 @@ def generate_shard(
 ) -> ShardResult:
     """Render and publish shard ``shard_index`` at each of ``resolutions``.
 
-    Each scene's meshes are built once and reused for all frames and resolutions. Frames go to
-    the staging area; each resolution's shard is published atomically when complete.
-    ``on_scene(frames)`` is called after each scene (progress).
+    Each scene's meshes are built once and reused for all frames and resolutions
+    (:func:`render_frames`). Frames go to the staging area; each resolution's shard is
+    published atomically when complete. ``on_scene(frames)`` is called after each scene
+    (progress).
     """
-    from .meshes import scene_meshes
-
     t0 = time.perf_counter()
     o = cfg.output
     name = index.shard_name(shard_index)
@@ -153,36 +188,28 @@ def generate_shard(
     positions = {r: {i: pos for pos, i in enumerate(scenes[r])} for r in resolutions}
     frames = 0
     for scene_index in max(scenes.values(), key=len):  # the others are prefixes of it
-        spec = build_scene(cfg, scene_index, bank)
-        meshes = scene_meshes(spec.scene)
-        poses = spec.motion.poses()
-        quats = spec.motion.quaternions()
-        scene_dict = spec.scene.to_dict()
+        here = tuple(r for r in resolutions if scene_index in positions[r])
         done_here = 0
-        for r in resolutions:
-            pos = positions[r].get(scene_index)
-            if pos is None:
-                continue
-            K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
-            for k, T in enumerate(poses):
-                rgb, depth = renderer.render(meshes, T, K, r, r)
-                writers[r].write_frame(pos, k, rgb, depth)
-            done_here += len(poses)
+        for fr in render_frames(cfg, scene_index, bank, renderer, here):
+            pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion
+            for k in range(len(fr.poses)):
+                writers[r].write_frame(pos, k, fr.rgb[k], fr.depth[k])
+            done_here += len(fr.poses)
             entries[r].append(
                 index.scene_entry(
                     scene_pos=pos,
-                    num_frames=len(poses),
+                    num_frames=len(fr.poses),
                     image_ext=o.image_format,
                     depth_ext=o.depth_format,
-                    velocity=spec.motion.velocity,
-                    angular_velocity=spec.motion.angular_velocity,
-                    time_step=spec.motion.time_step,
-                    poses=poses,
-                    quaternions=quats,
-                    intrinsics=K,
+                    velocity=motion.velocity,
+                    angular_velocity=motion.angular_velocity,
+                    time_step=motion.time_step,
+                    poses=fr.poses,
+                    quaternions=motion.quaternions(),
+                    intrinsics=fr.K,
                     scene_index=scene_index,
                     seed=cfg.seed,
-                    scene=scene_dict,
+                    scene=fr.spec.scene.to_dict(),
                 )
             )
         frames += done_here

@@ -9,14 +9,13 @@ import sys
 import threading
 
 
-def probe_ray_address(address: str, timeout: float) -> None:
-    """ExecutorError unless something accepts TCP connections at ``address`` within
-    ``timeout`` s. (Ray retries an unreachable address for minutes, blocked in C++ where SIGTERM
-    does not get through, warning every few seconds.) ``auto`` is resolved as Ray does; what
-    cannot be resolved is left to Ray, which then fails fast."""
+def probe_ray_address(address: str, timeout: float) -> str | None:
+    """None if something accepts TCP connections at ``address`` within ``timeout`` s, else
+    the one-line reason (the caller raises it as its ``ExecutorError``). (Ray retries an
+    unreachable address for minutes, blocked in C++ where SIGTERM does not get through,
+    warning every few seconds.) ``auto`` is resolved as Ray does; what cannot be resolved is
+    left to Ray, which then fails fast."""
     import socket
-
-    from .executors import ExecutorError
 
     target = address
     if address == "auto":
@@ -25,20 +24,20 @@ def probe_ray_address(address: str, timeout: float) -> None:
 
             target = canonicalize_bootstrap_address("auto") or ""
         except Exception:  # noqa: BLE001 - a private API: let ray.init report it
-            return
+            return None
     host, sep, port = target.removeprefix("ray://").rpartition(":")
     if not sep or not port.isdigit():
         if target.startswith("ray://") and target[6:] and ":" not in target[6:]:
             host, port = target[6:], "10001"  # Ray Client's default port
         else:
-            return  # not host:port: Ray parses and reports it
+            return None  # not host:port: Ray parses and reports it
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
     except OSError as e:
         why = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
-        raise ExecutorError(f"cannot join the Ray cluster at {address}: nothing answers at "
-                            f"{host}:{port} ({why} within {timeout:g} s; --ray-timeout sets "
-                            "the limit)") from None
+        return (f"cannot join the Ray cluster at {address}: nothing answers at {host}:{port} "
+                f"({why} within {timeout:g} s; --ray-timeout sets the limit)")
+    return None
 
 
 @contextlib.contextmanager

@@ -63,6 +63,13 @@ class Renderer(Protocol):
         ``depth (H, W) float32`` planar z-depth in metres (0 = nothing hit)."""
         ...
 
+    def render_sequence(
+        self, meshes: dict, poses: np.ndarray, K: np.ndarray, width: int, height: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``poses: (N, 4, 4) float64`` T_world_cam -> ``rgb (N, H, W, 3) uint8``,
+        ``depth (N, H, W) float32``: frame i equals ``render(meshes, poses[i], ...)``."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -102,6 +109,15 @@ def gl_projection(fx, fy, cx, cy, width, height, z_near, z_far) -> np.ndarray:
     P[2, 2] = (z_far + z_near) / (z_near - z_far)
     P[2, 3] = 2.0 * z_far * z_near / (z_near - z_far)
     return P
+
+
+def clip_from_camera(K: np.ndarray, width: int, height: int, z_near: float,
+                     z_far: float) -> np.ndarray:
+    """``(4, 4) float64``: OpenCV camera coordinates -> OpenGL clip coordinates (pyrender's
+    projection of :func:`pyrender_intrinsics` after ``T_gl_cam``; ``T_CAM_GL`` is its own
+    inverse). Rows are NOT flipped for top-down readback: that is the GL side's business."""
+    fx, fy, cx, cy = pyrender_intrinsics(K)
+    return gl_projection(fx, fy, cx, cy, width, height, z_near, z_far) @ T_CAM_GL
 
 
 def invert_rigid(T: np.ndarray) -> np.ndarray:
@@ -282,6 +298,7 @@ class PyrenderRenderer:
         self.max_textures = int(max_textures)
         self.cull_back_faces = bool(cull_back_faces)
         self._gl = None
+        self._clip_cache: dict[tuple, np.ndarray] = {}
 
     def _context(self):
         if self._gl is None:
@@ -298,9 +315,25 @@ class PyrenderRenderer:
                 ) from e
         return self._gl
 
+    def _clip(self, K, width: int, height: int) -> np.ndarray:
+        """:func:`clip_from_camera` cached per (K, size): it is the same for a whole scene."""
+        K = np.asarray(K, dtype=np.float64)
+        key = (K.tobytes(), width, height)
+        M = self._clip_cache.get(key)
+        if M is None:
+            M = clip_from_camera(K, width, height, self.z_near, self.z_far)
+            if len(self._clip_cache) > 64:
+                self._clip_cache.clear()
+            self._clip_cache[key] = M
+        return M
+
+    def _frame(self, gl, meshes, T_world_cam, K, width: int, height: int, out=None):
+        T_cam_world = invert_rigid(np.asarray(T_world_cam, dtype=np.float64))
+        return gl.render(meshes, T_cam_world, self._clip(K, width, height), width, height, out)
+
     def render(self, meshes, T_world_cam, K, width, height):
         """One frame: ``rgb (H, W, 3) uint8``, ``depth (H, W) float32`` (see :class:`Renderer`)."""
-        return self._context().render(meshes, T_world_cam, K, int(width), int(height))
+        return self._frame(self._context(), meshes, T_world_cam, K, int(width), int(height))
 
     def render_sequence(self, meshes, poses, K, width, height):
         """``poses: (N, 4, 4) float64`` -> ``rgb (N, H, W, 3) uint8``,
@@ -310,7 +343,7 @@ class PyrenderRenderer:
         depth = np.empty((len(poses), height, width), np.float32)
         gl = self._context()
         for i, T in enumerate(poses):
-            gl.render(meshes, T, K, int(width), int(height), out=(rgb[i], depth[i]))
+            self._frame(gl, meshes, T, K, int(width), int(height), out=(rgb[i], depth[i]))
         return rgb, depth
 
     def stats(self) -> dict[str, int]:

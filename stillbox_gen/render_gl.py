@@ -1,5 +1,9 @@
 """GL side of :mod:`stillbox_gen.render` — import only after ``PYOPENGL_PLATFORM`` is set.
 
+It imports nothing from :mod:`stillbox_gen.render` (which imports it lazily): the camera math
+(OpenCV -> OpenGL axes, pyrender's projection) stays there, and a frame arrives here as two
+matrices, ``T_cam_world`` and ``clip_from_cam``.
+
 Uses pyrender for what it does well (headless EGL/OSMesa context creation with EGL device
 selection, mipmapped texture upload; its IntrinsicsCamera projection formula) and replaces its
 ``Renderer`` forward pass with a lean one, because that pass is where pyrender's problems on
@@ -44,8 +48,6 @@ import OpenGL.GL as gl  # noqa: E402
 from OpenGL.GL import shaders as gl_shaders  # noqa: E402
 from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels as _raw_read_pixels  # noqa: E402
 from OpenGL.raw.GL.VERSION.GL_1_1 import glDrawElements as _raw_draw_elements  # noqa: E402
-
-from . import render as _api  # noqa: E402
 
 _VERTEX = """
 #version 330 core
@@ -147,7 +149,6 @@ class GLContext:
         else:
             gl.glDisable(gl.GL_CULL_FACE)
         gl.glActiveTexture(gl.GL_TEXTURE0)
-        self._proj_cache: dict[tuple, np.ndarray] = {}
         self._fbos: dict[tuple[int, int], tuple[int, list[int]]] = {}
         self._fbo_bound = None
         self._textures: OrderedDict[str, object] = OrderedDict()
@@ -194,15 +195,17 @@ class GLContext:
 
     # ------------------------------------------------------------------ render
 
-    def render(self, meshes, T_world_cam, K, width, height, out=None):
+    def render(self, meshes, T_cam_world, clip_from_cam, width, height, out=None):
+        """One frame into ``out = (rgb (H, W, 3) uint8, depth (H, W) float32)`` (allocated when
+        None). ``T_cam_world``: ``(4, 4) float64`` world -> OpenCV camera; ``clip_from_cam``:
+        ``(4, 4) float64`` OpenCV camera -> GL clip coordinates (``render.clip_from_camera``)."""
         self._make_current()
         if meshes is not self._scene_ref or self._signature(meshes) != self._scene_sig:
             self._load_scene(meshes)
         self._bind_fbo(width, height)
 
-        T = np.asarray(T_world_cam, dtype=np.float64)
-        T_cam_world = _api.invert_rigid(T)
-        PV = (self._clip_from_cam(K, width, height) @ T_cam_world).astype(np.float32)
+        # rows flipped: GL reads rows bottom-up, the images are top-down
+        PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
         gl.glUniformMatrix4fv(self._loc["PV"], 1, gl.GL_TRUE, PV)
         gl.glUniform4fv(self._loc["zrow"], 1, T_cam_world[2].astype(np.float32))
 
@@ -227,22 +230,6 @@ class GLContext:
         gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT1)
         _raw_read_pixels(0, 0, width, height, gl.GL_RED, gl.GL_FLOAT, depth_ptr)
         return rgb, depth
-
-    def _clip_from_cam(self, K, width: int, height: int) -> np.ndarray:
-        """``(4, 4)`` clip <- OpenCV camera: row flip @ pyrender projection @ ``T_gl_cam``
-        (``T_CAM_GL`` is its own inverse). Cached per (K, size): it is the same all scene."""
-        K = np.asarray(K, dtype=np.float64)
-        key = (K.tobytes(), width, height)
-        M = self._proj_cache.get(key)
-        if M is None:
-            fx, fy, cx, cy = _api.pyrender_intrinsics(K)
-            o = self.owner
-            P = _api.gl_projection(fx, fy, cx, cy, width, height, o.z_near, o.z_far)
-            M = _FLIP_ROWS @ P @ _api.T_CAM_GL
-            if len(self._proj_cache) > 64:
-                self._proj_cache.clear()
-            self._proj_cache[key] = M
-        return M
 
     # ------------------------------------------------------------------ framebuffers
 

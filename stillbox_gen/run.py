@@ -33,10 +33,11 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from . import FORMAT_VERSION, __version__, index, ownership
+from . import index, ownership
 from .card import write_card
 from .config import GeneratorConfig
 from .executors import MAX_SHARD_ATTEMPTS, ShardJob, TaskReport, default_workers, execute
+from .factories import make_bank
 from .pipeline import (
     all_shards,
     build_scene,
@@ -223,29 +224,6 @@ def _clean_leftovers(cfg: GeneratorConfig, out: Path) -> None:
                 p.unlink(missing_ok=True)
 
 
-# ----------------------------------------------------------------------------- renderers
-
-
-def make_bank(cfg: GeneratorConfig):
-    from .textures import TextureBank
-
-    if cfg.output.textures_dir:
-        # --textures means "texture scenes with my photos": photos only, like the original.
-        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0)
-    return TextureBank.bundled()
-
-
-def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):
-    """``"pyrender"`` (EGL/OSMesa, on EGL device ``device_index``) or ``"fake"`` (no GL)."""
-    if kind == "fake":
-        from .render_fake import FakeRenderer
-
-        return FakeRenderer()
-    from .render import make_renderer as make_gl_renderer
-
-    return make_gl_renderer(cfg.render, bank.get, device_index=device_index)
-
-
 # ----------------------------------------------------------------------------- the run
 
 
@@ -391,17 +369,9 @@ def finalize(cfg: GeneratorConfig, out: Path, summary: RunSummary | None = None)
             "split_scenes": scene_splits(cfg).counts(n_scenes),
         }
         split_lists[str(r)] = lists
-    info = {
-        "format": "stillbox",
-        "format_version": FORMAT_VERSION,
-        "generator_version": __version__,
-        "config": cfg.to_dict(),
-        "resolutions": list(cfg.render.resolutions),
-        "counts": counts,
-        "splits": split_lists,
-        # run facts: the only non-deterministic content of a dataset
-        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "last_run": None if summary is None
-        else {"frames": summary.frames, "seconds": round(summary.seconds, 3)},
-    }
+    info = index.dataset_info(
+        config=cfg.to_dict(), counts=counts, splits=split_lists,
+        created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        last_run=None if summary is None
+        else {"frames": summary.frames, "seconds": round(summary.seconds, 3)})
     atomic_write_text(out / index.DATASET_FILE, json.dumps(info, indent=2, sort_keys=True) + "\n")

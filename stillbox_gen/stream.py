@@ -1,7 +1,7 @@
 """Scenes rendered on the fly: a torch ``IterableDataset`` that never touches the disk.
 
-Scene ``i`` of a config is the scene ``stillbox-gen generate`` writes as scene ``i`` (same
-``(seed, i)`` streams, :func:`stillbox_gen.pipeline.build_scene`), rendered the same way and, with
+Scene ``i`` of a config is the scene ``stillbox-gen generate`` writes as scene ``i``, made by
+the same code (:func:`stillbox_gen.pipeline.render_frames`) and, with
 ``codec="disk"`` (default), its RGB passed through the writer's encoder
 (:func:`stillbox_gen.writer.encode_image`) and decoded as :func:`stillbox_gen.index.load_image`
 does, so a streamed frame equals the on-disk frame bit for bit. Depth is the rendered float32
@@ -44,9 +44,8 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
 from . import index
 from .config import GeneratorConfig, OutputConfig
-from .geometry import intrinsics_from_fov
 from .index import SequenceQueries
-from .pipeline import build_scene
+from .pipeline import render_frames
 from .writer import encode_image
 
 CODECS = ("disk", "raw")
@@ -110,20 +109,11 @@ def render_scene(cfg: GeneratorConfig, scene_index: int, bank, renderer,
                  resolution: int | None = None, codec: str = "disk") -> RenderedSequence:
     """Render scene ``scene_index`` of ``cfg`` at ``resolution`` (default: the first of
     ``cfg.render.resolutions``) as the generator would (see the module docstring)."""
-    from .meshes import scene_meshes
-
     if codec not in CODECS:
         raise ValueError(f"codec must be one of {CODECS}, got {codec!r}")
     r = int(resolution or cfg.render.resolutions[0])
-    spec = build_scene(cfg, scene_index, bank)
-    meshes = scene_meshes(spec.scene)
-    poses = spec.motion.poses()
-    K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
-    if hasattr(renderer, "render_sequence"):
-        rgb, depth = renderer.render_sequence(meshes, poses, K, r, r)
-    else:
-        frames = [renderer.render(meshes, T, K, r, r) for T in poses]
-        rgb, depth = np.stack([f[0] for f in frames]), np.stack([f[1] for f in frames])
+    (fr,) = render_frames(cfg, scene_index, bank, renderer, (r,))
+    spec, rgb, depth = fr.spec, fr.rgb, fr.depth
     if codec == "disk":
         rgb = np.stack([codec_round_trip(x, cfg.output) for x in rgb])
     rgb, depth = np.ascontiguousarray(rgb, np.uint8), np.ascontiguousarray(depth, np.float32)
@@ -132,7 +122,7 @@ def render_scene(cfg: GeneratorConfig, scene_index: int, bank, renderer,
     # metadata.json stores JSON: round-trip the description so it compares equal to disk's
     scene = json.loads(index.dumps(spec.scene.to_dict()))
     return RenderedSequence(
-        images=rgb, depths=depth, poses=poses, intrinsics=K,
+        images=rgb, depths=depth, poses=fr.poses, intrinsics=fr.K,
         velocity=np.asarray(spec.motion.velocity, np.float64),
         angular_velocity=np.asarray(spec.motion.angular_velocity, np.float64),
         time_step=float(spec.motion.time_step), hfov_deg=float(cfg.render.hfov_deg),
@@ -150,7 +140,7 @@ class SceneStream(IterableDataset):
         samples``; None yields the sequences themselves. If it has ``count(lengths) -> int``
         (samples it makes of a chunk of those sequence lengths), resuming skips whole chunks
         without rendering them.
-    renderer: ``"pyrender"`` or ``"fake"`` (:func:`stillbox_gen.run.make_renderer`).
+    renderer: ``"pyrender"`` or ``"fake"`` (:func:`stillbox_gen.factories.make_renderer`).
     codec: ``"disk"`` (RGB through the dataset's image codec) or ``"raw"`` (rendered pixels).
     rank / world: DDP rank and size (default: env ``RANK`` / ``WORLD_SIZE``, set by torchrun).
     repeat: cycle over ``num_scenes`` forever instead of one pass.
@@ -227,7 +217,7 @@ class SceneStream(IterableDataset):
 
     def _ensure_renderer(self):
         if self._renderer is None or self._pid != os.getpid():  # new process: own renderer
-            from .run import make_bank, make_renderer
+            from .factories import make_bank, make_renderer
 
             self._bank = make_bank(self.cfg)
             self._renderer = make_renderer(self.renderer_kind, self.cfg, self._bank)

@@ -1,0 +1,69 @@
+"""Decoders of a dataset's frame files: RGB images and depth maps (``.npy`` / ``.exr``).
+
+Every failure is a one-line :class:`DatasetError` naming the file (a dataset is untrusted
+input); expected sizes are checked before decoding. Used by :mod:`stillbox_gen.index` (whose
+sequences read through them) and the tools that read files by name (:mod:`reproject`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from . import schema
+
+
+class DatasetError(ValueError):
+    """A dataset on disk is missing, malformed or inconsistent (one-line message)."""
+
+
+def first_line(e: BaseException) -> str:
+    """The first line of an exception's message ("" when it has none)."""
+    text = str(e).strip()
+    return text.splitlines()[0] if text else ""
+
+
+def load_image(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
+    """``(H, W, 3) uint8`` RGB of an image file; ``size`` = the expected ``(W, H)``, checked
+    before decoding (a decompression bomb is refused from its header). DatasetError naming
+    the file when it cannot be read."""
+    from PIL import Image  # local: keeps `import stillbox_gen.index` light
+
+    try:
+        with Image.open(path) as im:
+            if size is not None and tuple(im.size) != tuple(size):
+                raise DatasetError(f"{path}: image is {im.size[0]}x{im.size[1]}, expected "
+                                   f"{size[0]}x{size[1]}")
+            return np.asarray(im.convert("RGB"))
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
+        raise DatasetError(f"{path}: image does not decode ({type(e).__name__}: "
+                           f"{first_line(e)})") from None
+
+
+def load_depth(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """``(H, W) float32`` depth of a ``.npy`` / ``.exr`` file (``shape`` = expected
+    ``(H, W)``). DatasetError naming the file when it cannot be read or has another shape."""
+    path = Path(path)
+    if path.suffix not in schema.DEPTH_SUFFIXES:
+        raise DatasetError(f"unsupported depth file {path}")
+    try:
+        if path.suffix == ".npy":
+            z = np.load(path, allow_pickle=False)
+        else:
+            from .exr import read_exr_depth
+
+            z = read_exr_depth(path)
+    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
+        raise DatasetError(f"{path}: depth does not decode ({type(e).__name__}: "
+                           f"{first_line(e)})") from None
+    if hasattr(z, "close") and not isinstance(z, np.ndarray):  # an .npz archive named .npy
+        z.close()
+    if not isinstance(z, np.ndarray) or z.ndim != 2 or z.dtype.kind not in "fiu" or (
+            shape is not None and z.shape != tuple(shape)):
+        want = f"({shape[0]}, {shape[1]})" if shape is not None else "(H, W)"
+        raise DatasetError(f"{path}: depth is {getattr(z, 'dtype', '?')} "
+                           f"{getattr(z, 'shape', '?')}, expected numbers of shape {want}")
+    return z.astype(np.float32, copy=False)

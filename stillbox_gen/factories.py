@@ -1,0 +1,36 @@
+"""What every generating process makes its texture bank and renderer from: the driver, a pool
+worker, a Ray task, a stream's DataLoader worker (each makes its own, inside the process).
+
+Below :mod:`executors`, :mod:`run` and :mod:`stream` (which all call it) and above
+:mod:`textures`, :mod:`render` and :mod:`render_fake` (imported lazily: a fake-renderer
+process never imports OpenGL).
+"""
+
+from __future__ import annotations
+
+from .config import GeneratorConfig
+
+RENDERERS = ("pyrender", "fake")
+
+
+def make_bank(cfg: GeneratorConfig):
+    """The :class:`stillbox_gen.textures.TextureBank` of ``cfg``: the user's photos only with
+    ``output.textures_dir`` (like the original: photos, no procedural textures), else the
+    bundled bank."""
+    from .textures import TextureBank
+
+    if cfg.output.textures_dir:
+        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0)
+    return TextureBank.bundled()
+
+
+def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):
+    """``"pyrender"`` (EGL/OSMesa, on EGL device ``device_index``; settings from
+    ``cfg.render``, textures from ``bank``) or ``"fake"`` (no GL)."""
+    if kind == "fake":
+        from .render_fake import FakeRenderer
+
+        return FakeRenderer()
+    from .render import make_renderer as make_gl_renderer
+
+    return make_gl_renderer(cfg.render, bank.get, device_index=device_index)
