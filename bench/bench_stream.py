@@ -39,10 +39,12 @@ import torch  # noqa: E402
 from stillbox_gen.presets import preset_config  # noqa: E402
 from stillbox_gen.run import run_generation  # noqa: E402
 from trainer.config import DataConfig, RunConfig, TrainConfig  # noqa: E402
-from trainer.data import TrainPairs, batch_to, load_sequences  # noqa: E402
-from trainer.loop import build_optimizer, resolve_device  # noqa: E402
-from trainer.methods import SupervisedMethod, SupervisedOptions  # noqa: E402
-from trainer.streaming import make_train_loader, parse_stream_spec, stream_datasets  # noqa: E402
+from trainer.data.pairs import TrainPairs, batch_to, load_sequences  # noqa: E402
+from trainer.data.streaming import make_train_loader, train_datasets  # noqa: E402
+from trainer.device import resolve_device  # noqa: E402
+from trainer.loop import build_optimizer  # noqa: E402
+from trainer.methods import get_method  # noqa: E402
+from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
 
 PRESET, SEED = "stillbox-rot", 1
 
@@ -67,7 +69,7 @@ def loader(kind: str, root: Path, cfg: RunConfig):
     if kind == "disk":
         ds = TrainPairs(load_sequences(str(root), "train"), seed=t.seed)
     else:
-        ds, _ = stream_datasets(parse_stream_spec(cfg.data.root), cfg)
+        ds, _ = train_datasets(get_method(cfg.method), cfg)
     return iter(make_train_loader(ds, t.batch_size, cfg.data.workers, t.seed))
 
 

@@ -29,9 +29,10 @@ sys.path.insert(0, str(ROOT))
 from timing import samples_per_second  # noqa: E402  (bench/timing.py)
 
 from trainer.config import OptimConfig, RunConfig, TrainConfig  # noqa: E402
-from trainer.data import TrainPairs, batch_to, load_sequences, train_loader  # noqa: E402
-from trainer.loop import build_optimizer, resolve_device  # noqa: E402
-from trainer.methods import SupervisedMethod, SupervisedOptions  # noqa: E402
+from trainer.data.pairs import TrainPairs, batch_to, load_sequences, train_loader  # noqa: E402
+from trainer.device import resolve_device  # noqa: E402
+from trainer.loop import build_optimizer  # noqa: E402
+from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
 
 
 def generate(out: Path, scenes: int) -> Path:

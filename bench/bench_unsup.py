@@ -26,9 +26,9 @@ from timing import samples_per_second  # bench/timing.py
 
 from stillbox_gen.geometry import intrinsics_from_fov, make_transform, so3_exp
 from trainer.config import DataConfig, OptimConfig, RunConfig
+from trainer.data.sequences import SequenceBatch
 from trainer.loop import build_optimizer
-from trainer.sequences import SequenceBatch
-from trainer.unsupervised import UnsupervisedMethod, UnsupervisedOptions
+from trainer.methods.unsupervised import UnsupervisedMethod, UnsupervisedOptions
 
 
 def fake_batch(B: int, N: int, size: int, device: torch.device, seed: int = 0) -> SequenceBatch:
@@ -76,6 +76,8 @@ def learning_check(a) -> None:
     from pathlib import Path
 
     from trainer.config import ModelConfig, TrainConfig
+    from trainer.data.sequences import StillboxSequences
+    from trainer.eval.posenet import evaluate_posenet_checkpoint, format_posenet_table
     from trainer.loop import fit
     from trainer.metrics import (
         MetricAccumulator,
@@ -83,8 +85,6 @@ def learning_check(a) -> None:
         scale_gt_median,
         valid_depth_mask,
     )
-    from trainer.sequences import StillboxSequences
-    from trainer.unsupervised import evaluate_unsupervised, format_unsupervised_table
 
     out = Path(a.learn)
     if not (out / "data" / "dataset.json").is_file():
@@ -115,9 +115,9 @@ def learning_check(a) -> None:
     t0 = time.perf_counter()
     fit(cfg, out / tag)
     train_s = time.perf_counter() - t0
-    res = evaluate_unsupervised(out / tag / "last.pt", root, "val", device=a.device)
+    res = evaluate_posenet_checkpoint(out / tag / "last.pt", root, "val", device=a.device)
     # DepthNet alone on GT-stabilised (i, i + 3) pairs, for the run and for its --init
-    from trainer.evaluate import evaluate
+    from trainer.eval.evaluate import evaluate
 
     pairs = {"run": evaluate(out / tag / "last.pt", root, "val", stabilize="on")}
     if a.init:
@@ -139,7 +139,7 @@ def learning_check(a) -> None:
     res["constant_median"] = acc.result()
     res["train_seconds"], res["steps"], res["options"] = train_s, a.train_steps, vars(opts)
     (out / f"{tag}.json").write_text(json.dumps(res, indent=2, default=str))
-    print(format_unsupervised_table(res))
+    print(format_posenet_table(res))
     c = res["constant_median"]
     print(f"constant (each target's median GT): Abs Rel {c['abs_rel']:.3f}, RMSE log "
           f"{c['rmse_log']:.3f}, a1 {c['a1']:.3f}, RMSE {c['rmse']:.3f}")

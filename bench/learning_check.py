@@ -28,11 +28,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from trainer.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig  # noqa: E402, I001
-from trainer.data import EvalPairs, eval_loader, load_sequences  # noqa: E402
+from trainer.data.pairs import EvalPairs, eval_loader, load_sequences  # noqa: E402
 from trainer.checkpoint import load_checkpoint  # noqa: E402
-from trainer.evaluate import evaluate  # noqa: E402
+from trainer.eval.evaluate import evaluate  # noqa: E402
 from trainer.loop import fit  # noqa: E402
-from trainer.methods import SupervisedOptions  # noqa: E402
+from trainer.methods.supervised import SupervisedOptions  # noqa: E402
 from trainer.metrics import (  # noqa: E402
     MetricAccumulator,
     per_image_metrics,

@@ -23,10 +23,10 @@ import torch
 import torch.nn.functional as F
 
 from trainer import geometry as G
-from trainer.data import images_to_float, train_loader
+from trainer.data.pairs import images_to_float, train_loader
+from trainer.data.sequences import StillboxSequences
+from trainer.geometry import gt_relative_poses
 from trainer.models.posenet import PoseNet, pose_matrices, relative_to_target
-from trainer.sequences import StillboxSequences
-from trainer.unsupervised import gt_relative_poses
 
 
 def _angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

@@ -21,10 +21,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from trainer.data import eval_loader  # noqa: E402, I001
-from trainer.loss_landscape import depth_candidates, gt_nominal_depth, loss_at_depth  # noqa: E402
-from trainer.sequences import StillboxSequences  # noqa: E402
-from trainer.unsupervised import UnsupervisedOptions  # noqa: E402
+from trainer.data.pairs import eval_loader  # noqa: E402, I001
+from trainer.methods.loss_landscape import depth_candidates, gt_nominal_depth, loss_at_depth  # noqa: E402
+from trainer.data.sequences import StillboxSequences  # noqa: E402
+from trainer.methods.unsupervised import UnsupervisedOptions  # noqa: E402
 
 
 def parse_options(pairs: list[str]) -> UnsupervisedOptions:

@@ -14,10 +14,14 @@ Every failure ends as ONE line on stderr, never a traceback:
 An exception raised in a torch DataLoader worker reaches the main process re-wrapped, its
 message holding the worker's whole traceback; :func:`one_line` recovers the original message
 (which names the file that failed).
+
+Both command lines parse with :class:`OneLineParser`: a bad flag is a :class:`UsageError`
+(one line, exit code 2) instead of argparse's usage dump and ``SystemExit``.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import re
 import shlex
@@ -27,6 +31,23 @@ from collections.abc import Callable
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 _WRAPPED = re.compile(r"^Caught \w+ in DataLoader worker process")
 _LAST = re.compile(r"^[\w.]*\w: (.*)$")
+
+
+class UsageError(Exception):
+    """Bad command-line input: reported as one line, exit code 2."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` whose parse errors raise :class:`UsageError` (the message,
+    then `` (see PROG --help)`` with ``help_hint``) instead of printing usage and exiting.
+    Sub-parsers made through ``add_subparsers(parser_class=OneLineParser)`` do the same."""
+
+    def __init__(self, *args, help_hint: bool = False, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.help_hint = help_hint
+
+    def error(self, message: str):
+        raise UsageError(f"{message} (see {self.prog} --help)" if self.help_hint else message)
 
 
 def one_line(exc: BaseException) -> str:

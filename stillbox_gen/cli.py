@@ -16,19 +16,10 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from .boundary import EXIT_FAILED, EXIT_OK, EXIT_USAGE, guarded
+from .boundary import EXIT_FAILED, EXIT_OK, EXIT_USAGE, OneLineParser, UsageError, guarded
 from .config import ConfigError, GeneratorConfig
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "main"]
-
-
-class UsageError(Exception):
-    """Bad command-line input: reported as one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse prints usage + exits 2; we want one line
-        raise UsageError(message)
 
 
 # ----------------------------------------------------------------------------- generate
@@ -418,10 +409,10 @@ COMMANDS: dict[str, tuple[Callable, Callable, str]] = {
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    parser = _Parser(prog="stillbox-gen",
-                     description="Still Box-style synthetic depth-from-motion data.")
+    parser = OneLineParser(prog="stillbox-gen",
+                           description="Still Box-style synthetic depth-from-motion data.")
     parser.add_argument("--version", action="version", version=f"stillbox-gen {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     for name, (add, _run, help_text) in COMMANDS.items():
         add(sub.add_parser(name, help=help_text, description=help_text))
     return parser

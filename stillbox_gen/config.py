@@ -7,8 +7,9 @@ the only angle in degrees is ``hfov_deg``, which says so in its name.
 Validation raises :class:`ConfigError` with a one-line message naming the bad field and value;
 the CLI turns it into exit code 2. Two layers, both run before anything is written:
 
-- types (:func:`_coerce` -> :func:`stillbox_gen.coerce.coerce`, for every field, whatever the
-  source: preset, ``--config`` file, ``--set``, flags, ``stream:`` specs): an ``int`` field
+- types (:func:`stillbox_gen.dataclass_io.from_dict` -> :func:`stillbox_gen.coerce.coerce`,
+  the engine the trainer's config uses too, for every field, whatever the source: preset,
+  ``--config`` file, ``--set``, flags, ``stream:`` specs): an ``int`` field
   takes an integer, a ``float`` field a finite number (``Infinity`` / ``NaN`` refused), a
   ``str`` field a string, a tuple a list of those; a boolean is never a number; sections must
   be mappings;
@@ -20,13 +21,12 @@ the CLI turns it into exit code 2. Two layers, both run before anything is writt
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
-from .coerce import coerce, short
+from . import dataclass_io
 from .splits import SPLITS, SceneSplits
 
 PRIMITIVE_KINDS = ("cube", "sphere", "cone", "torus", "cylinder")
@@ -148,65 +148,18 @@ class GeneratorConfig:
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return dataclass_io.to_dict(self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @staticmethod
     def from_dict(data: dict[str, Any]) -> GeneratorConfig:
-        return _from_dict(GeneratorConfig, data, "")
+        return dataclass_io.from_dict(GeneratorConfig, data, ConfigError)
 
     def override(self, dotted: dict[str, Any]) -> GeneratorConfig:
         """Return a copy with ``{"trajectory.num_frames": 20, ...}`` applied (values typed)."""
-        data = self.to_dict()
-        for key, value in dotted.items():
-            node = data
-            parts = key.split(".")
-            for part in parts[:-1]:
-                if not isinstance(node.get(part), dict):
-                    raise ConfigError(f"unknown config key {key!r}")
-                node = node[part]
-            if parts[-1] not in node or isinstance(node[parts[-1]], dict):
-                raise ConfigError(f"unknown config key {key!r}")
-            node[parts[-1]] = value
-        return GeneratorConfig.from_dict(data)
-
-
-def _from_dict(cls: type, data: dict[str, Any], prefix: str) -> Any:
-    if not isinstance(data, dict):
-        where = prefix.rstrip(".") or "config"
-        raise ConfigError(f"{where} must be a mapping (JSON object), got {short(data)}")
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(data) - set(known)
-    if unknown:
-        raise ConfigError(f"unknown config key {prefix + sorted(unknown)[0]!r}")
-    kwargs = {}
-    for name, value in data.items():
-        f = known[name]
-        sub = _NESTED.get(name) if cls is GeneratorConfig else None
-        if sub is not None:
-            kwargs[name] = _from_dict(sub, value, prefix + name + ".")
-        else:
-            kwargs[name] = _coerce(value, f.type, prefix + name)
-    return cls(**kwargs)
-
-
-def _coerce(value: Any, type_str: Any, key: str) -> Any:
-    """Coerce JSON/CLI values to the annotated type (annotations are strings here); see
-    :mod:`stillbox_gen.coerce` for what each type accepts."""
-    try:
-        return coerce(value, str(type_str))
-    except ValueError as e:
-        raise ConfigError(f"invalid value for {key}: {short(value)} (expected {e})") from None
-
-
-_NESTED = {
-    "scene": SceneConfig,
-    "trajectory": TrajectoryConfig,
-    "render": RenderConfig,
-    "output": OutputConfig,
-}
+        return dataclass_io.override(self, dotted, ConfigError)
 
 
 def _check(ok: bool, key: str, value: Any, why: str) -> None:

@@ -15,7 +15,7 @@
 
 This is the layout of SfMLearner-style sequence folders (SfmLearner-Pytorch's
 ``SequenceFolder`` reads ``cam.txt`` and the frames; its validation reads same-name ``.npy``
-depth) and exactly what ``trainer.sequences.FolderSequences`` reads. The pose convention
+depth) and exactly what ``trainer.data.sequences.FolderSequences`` reads. The pose convention
 is ours (docs/conventions.md): ``T_i_j = inv(T_world_cam[i]) @ T_world_cam[j]`` maps frame-j
 camera points into frame i; OpenCV camera axes (x right, y down, z forward), metres.
 

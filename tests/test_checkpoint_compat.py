@@ -70,7 +70,7 @@ def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, meth
 
 
 def test_a_v1_checkpoint_evaluates(tmp_path, fake_root):  # noqa: F811
-    from trainer.evaluate import evaluate
+    from trainer.eval.evaluate import evaluate
 
     _old_checkpoint(tmp_path / "old.pt", "supervised", fake_root)
     res = evaluate(tmp_path / "old.pt", fake_root, "test", device="cpu")

@@ -13,8 +13,8 @@ import pytest
 import stillbox_gen
 import trainer
 from stillbox_gen.cli import main as gen_main
-from trainer.entry import COMMAND_HELP
 from trainer.entry import main as train_main
+from trainer.usage import COMMAND_HELP
 
 ROOT = Path(__file__).resolve().parents[1]
 

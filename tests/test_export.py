@@ -12,7 +12,7 @@ from stillbox_gen.index import open_resolution_root
 
 
 def test_sfmlearner_layout_round_trip(tiny_dataset, tmp_path, capsys):
-    from trainer.sequences import FolderSequences, read_folder_scene
+    from trainer.data.sequences import FolderSequences, read_folder_scene
 
     dst = tmp_path / "sfm"
     assert main(["export", str(tiny_dataset), "--to", str(dst)]) == 0

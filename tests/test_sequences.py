@@ -1,4 +1,4 @@
-"""Tests of trainer.sequences: windows, poses, resizing, flips, footage folders."""
+"""Tests of trainer.data.sequences: windows, poses, resizing, flips, footage folders."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from stillbox_gen.geometry import scale_intrinsics
 from stillbox_gen.index import DatasetError
 from tests.unsup_fixtures import write_fake_root, write_footage_folder
 from trainer import geometry as G
-from trainer.data import images_to_float
-from trainer.photometric import photometric_loss
-from trainer.sequences import FolderSequences, StillboxSequences, open_sequences
-from trainer.unsupervised import gt_relative_poses
+from trainer.data.pairs import images_to_float
+from trainer.data.sequences import FolderSequences, StillboxSequences, open_sequences
+from trainer.geometry import gt_relative_poses
+from trainer.methods.photometric import photometric_loss
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""On-the-fly scenes (stillbox_gen.stream, trainer.streaming): streamed samples equal on-disk
+"""On-the-fly scenes (stillbox_gen.stream, trainer.data.streaming): streamed samples equal on-disk
 samples, scenes are partitioned across workers and ranks without repeats, resume is exact,
 and both methods train from a stream."""
 
@@ -16,10 +16,11 @@ from torch.utils.data import DataLoader
 from stillbox_gen.config import GeneratorConfig
 from stillbox_gen.index import Dataset
 from stillbox_gen.presets import preset_config
-from stillbox_gen.stream import SceneStream, render_scenes, worker_context
+from stillbox_gen.stream import worker_context
 from trainer.config import ConfigError, DataConfig, RunConfig, TrainConfig
-from trainer.data import TrainPairs
-from trainer.streaming import (
+from trainer.data.pairs import TrainPairs
+from trainer.data.stream import SceneStream, render_scenes
+from trainer.data.streaming import (
     PairChunk,
     make_train_loader,
     parse_stream_spec,

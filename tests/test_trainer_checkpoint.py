@@ -15,7 +15,7 @@ from trainer.checkpoint import (
     save_checkpoint,
 )
 from trainer.config import RunConfig
-from trainer.methods import SupervisedOptions
+from trainer.methods.supervised import SupervisedOptions
 from trainer.models import DepthNet
 
 

@@ -7,9 +7,9 @@ import json
 import pytest
 from trainer_fixtures import fake_root  # noqa: F401
 
-from trainer.cli import build_fit_config
 from trainer.config import ConfigError, RunConfig
-from trainer.methods import SupervisedOptions
+from trainer.fit_args import build_fit_config
+from trainer.methods.supervised import SupervisedOptions
 
 
 def test_json_round_trip():

@@ -9,7 +9,7 @@ import pytest
 import torch
 from trainer_fixtures import fake_root, fake_rot_root  # noqa: F401
 
-from trainer.data import (
+from trainer.data.pairs import (
     EvalPairs,
     StepSampler,
     TrainPairs,

@@ -13,9 +13,9 @@ from trainer_fixtures import fake_root  # noqa: F401
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main
 from trainer.config import RunConfig
-from trainer.data import TrainPairs, batch_to, load_sequences
+from trainer.data.pairs import TrainPairs, batch_to, load_sequences
 from trainer.loop import build_optimizer
-from trainer.methods import SupervisedMethod, SupervisedOptions
+from trainer.methods.supervised import SupervisedMethod, SupervisedOptions
 
 FAST = ["--batch-size", "2", "--workers", "0", "--val-max-pairs", "4", "--log-every", "1",
         "--threads", "1"]

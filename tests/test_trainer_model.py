@@ -7,7 +7,12 @@ import math
 import pytest
 import torch
 
-from trainer.losses import area_downsample, multiscale_l1, multiscale_log_l1, supervised_loss
+from trainer.methods.losses import (
+    area_downsample,
+    multiscale_l1,
+    multiscale_log_l1,
+    supervised_loss,
+)
 from trainer.models import DepthNet
 
 

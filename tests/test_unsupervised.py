@@ -14,18 +14,18 @@ from torch.utils.data import DataLoader
 from tests.unsup_fixtures import write_fake_root
 from trainer import geometry as G
 from trainer.config import DataConfig, OptimConfig, RunConfig, TrainConfig
-from trainer.data import images_to_float
-from trainer.models.posenet import PoseNet, pose_matrices, relative_to_target
-from trainer.photometric import photometric_loss
-from trainer.sequences import StillboxSequences
-from trainer.unsupervised import (
+from trainer.data.pairs import images_to_float
+from trainer.data.sequences import StillboxSequences
+from trainer.geometry import gt_relative_poses
+from trainer.methods.photometric import photometric_loss
+from trainer.methods.unsupervised import (
     UnsupervisedMethod,
     UnsupervisedOptions,
     forward,
-    gt_relative_poses,
     normalize_translations,
     other_positions,
 )
+from trainer.models.posenet import PoseNet, pose_matrices, relative_to_target
 
 
 @pytest.fixture(autouse=True)
@@ -213,16 +213,16 @@ def test_fit_through_the_loop_and_init_from_checkpoint(tiny_root, tmp_path):
 
 
 def test_evaluation_of_an_unsupervised_checkpoint(tiny_root, tmp_path):
-    from trainer.evaluate import evaluate
+    from trainer.eval.evaluate import evaluate
+    from trainer.eval.posenet import evaluate_posenet_checkpoint
     from trainer.loop import fit
-    from trainer.unsupervised import evaluate_unsupervised
 
     cfg = _cfg(tiny_root).replace(train=TrainConfig(
         max_steps=1, batch_size=2, val_every=5, ckpt_every=1, image_every=0, device="cpu",
         threads=1))
     fit(cfg, tmp_path / "run")
     ckpt = tmp_path / "run" / "last.pt"
-    r = evaluate_unsupervised(ckpt, tiny_root, "test", batch_size=4, max_samples=4)
+    r = evaluate_posenet_checkpoint(ckpt, tiny_root, "test", batch_size=4, max_samples=4)
     assert r["samples"] == 4
     for key in ("stab_posenet/pose_scale", "stab_posenet/gt_scale", "stab_gt/pose_scale",
                 "stab_gt/gt_scale"):
@@ -230,7 +230,7 @@ def test_evaluation_of_an_unsupervised_checkpoint(tiny_root, tmp_path):
         assert res["images"] == 4 * 2 and 0 < res["abs_rel"] < 1e3, (key, res)
     assert r["depth"]["stab_gt/pose_scale"] != r["depth"]["stab_posenet/pose_scale"]
     assert 0 <= r["pose"]["rot_err_deg"] < 180 and 0 <= r["pose"]["trans_dir_err_deg"] <= 180
-    # the DepthNet-only evaluation of trainer.evaluate also runs (GT-stabilised pairs)
+    # the DepthNet-only evaluation of trainer.eval.evaluate also runs (GT-stabilised pairs)
     r2 = evaluate(ckpt, tiny_root, "test", max_pairs=4)
     assert r2["stabilized"] is True and r2["pose_scale"]["images"] > 0
 

@@ -1,4 +1,5 @@
-"""Tests of trainer.photometric (SSIM, photometric loss, smoothness) and trainer.pose_metrics."""
+"""Tests of trainer.methods.photometric (SSIM, photometric loss, smoothness) and the pose
+errors of trainer.metrics."""
 
 from __future__ import annotations
 
@@ -7,14 +8,14 @@ import math
 import torch
 
 from trainer import geometry as G
-from trainer.photometric import (
+from trainer.methods.photometric import (
     edge_aware_disparity_smoothness,
     gaussian_window,
     laplacian_smoothness,
     photometric_loss,
     ssim,
 )
-from trainer.pose_metrics import pose_errors, rotation_error, translation_direction_error
+from trainer.metrics import pose_errors, rotation_error, translation_direction_error
 
 
 def _imgs(seed=0, B=2, C=3, H=16, W=20):
@@ -110,10 +111,10 @@ def test_default_loss_weights_prefer_true_depth_over_smooth_or_constant_maps(tin
     """With GT poses on generated frames, the training loss under the default options is
     lowest at the GT depth: not at a blurred, constant, halved, doubled or far map (with the
     old gamma = 1 edge weight a constant map won, so the network collapsed to one)."""
-    from trainer.data import eval_loader
-    from trainer.loss_landscape import depth_candidates, gt_nominal_depth, loss_at_depth
-    from trainer.sequences import StillboxSequences
-    from trainer.unsupervised import UnsupervisedOptions
+    from trainer.data.pairs import eval_loader
+    from trainer.data.sequences import StillboxSequences
+    from trainer.methods.loss_landscape import depth_candidates, gt_nominal_depth, loss_at_depth
+    from trainer.methods.unsupervised import UnsupervisedOptions
 
     # frame gap 2: 0.2 m between frames (tiny preset: 0.1 m per frame)
     ds = StillboxSequences(tiny_root, "train", 3, 2, with_depth=True)

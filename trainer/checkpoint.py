@@ -26,6 +26,8 @@ from typing import Any
 import torch
 import torch.nn as nn
 
+from .config import RunConfig
+
 FORMAT = 1
 _PREFIXES = ("module.", "_orig_mod.")
 
@@ -154,7 +156,6 @@ def load_models(state: dict[str, Any], models: dict[str, nn.Module], strict: boo
     return loaded
 
 
-def config_from_checkpoint(state: dict[str, Any]):
-    from .config import RunConfig
-
+def config_from_checkpoint(state: dict[str, Any]) -> RunConfig:
+    """The run config saved in a checkpoint (validated; options filled, see trainer.config)."""
     return RunConfig.from_dict(state["config"])

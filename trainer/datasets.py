@@ -13,7 +13,8 @@ displacement, ``(8, 3, 3)`` intrinsics; every field of :class:`PairSample` gains
 dimension.) Generate ``data/tiny`` with ``stillbox-gen generate --preset tiny --out data/tiny``.
 
 What is here (names kept stable across versions; their implementations live in
-:mod:`trainer.data`, :mod:`trainer.sequences` and :mod:`stillbox_gen.stream`):
+:mod:`trainer.data.pairs`, :mod:`trainer.data.sequences`, :mod:`trainer.data.stream` and
+:mod:`stillbox_gen.stream`):
 
 - **pairs** (supervised DepthNet, Pinard 2017): :func:`load_sequences` (a split of a
   resolution root, ours or the original Still Box), :class:`TrainPairs` (random gap, order
@@ -36,11 +37,19 @@ from __future__ import annotations
 
 from stillbox_gen.config import GeneratorConfig
 from stillbox_gen.presets import preset_config
-from stillbox_gen.stream import RenderedSequence, SceneStream
+from stillbox_gen.stream import RenderedSequence
 
-from .data import EvalPairs, PairBatch, PairSample, TrainPairs, images_to_float, load_sequences
-from .sequences import FolderSequences, SequenceSample, StillboxSequences, open_sequences
-from .streaming import PairChunk, WindowChunk
+from .data.pairs import (
+    EvalPairs,
+    PairBatch,
+    PairSample,
+    TrainPairs,
+    images_to_float,
+    load_sequences,
+)
+from .data.sequences import FolderSequences, SequenceSample, StillboxSequences, open_sequences
+from .data.stream import SceneStream
+from .data.streaming import PairChunk, WindowChunk
 
 __all__ = [
     "EvalPairs", "FolderSequences", "PairBatch", "PairSample", "RenderedSequence", "SceneStream",

@@ -240,3 +240,15 @@ def rotation_angle(R: torch.Tensor) -> torch.Tensor:
     """Angle (radians, ``[0, pi]``) of rotations ``(..., 3, 3)``; ``atan2`` form, accurate near
     0 and pi (unlike ``acos((tr - 1) / 2)``)."""
     return so3_log(R).norm(dim=-1)
+
+
+def gt_relative_poses(poses: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
+    """``T_i_t = inv(T_w_i) @ T_w_t`` ``(B, N, 4, 4)`` from window poses ``T_w_i (B, N, 4, 4)``
+    and target positions ``tgt (B,) int64``. Rotation and translation are composed
+    separately so that an unknown (NaN) translation leaves the rotation intact."""
+    b = torch.arange(poses.shape[0], device=poses.device)
+    R, t = poses[..., :3, :3], poses[..., :3, 3]
+    Rt = R.transpose(-1, -2)
+    R_rel = Rt @ R[b, tgt][:, None]
+    t_rel = (Rt @ (t[b, tgt][:, None] - t)[..., None])[..., 0]
+    return make_transform(R_rel.flatten(0, 1), t_rel.flatten(0, 1)).view(poses.shape)

@@ -20,10 +20,10 @@ import torch
 
 from stillbox_gen.progress import bar
 
-from .data import depthnet_input, hwc_to_chw
-from .evaluate import load_depthnet
+from .data.pairs import depthnet_input, hwc_to_chw
+from .device import resolve_device
+from .eval.evaluate import load_for_eval
 from .logging_utils import colorize
-from .loop import resolve_device
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
@@ -99,7 +99,8 @@ def infer(checkpoint: str | Path, images: str | Path, displacement: float, out: 
     Raises InferError / CheckpointError before writing anything when inputs are bad."""
     frames, _ = check_inputs(images, displacement, frame_shift, out)
     dev = resolve_device(device)
-    net, cfg = load_depthnet(checkpoint, dev)
+    models = load_for_eval(checkpoint, dev)
+    net, cfg = models.depthnet, models.cfg
     shift = int(frame_shift or cfg.data.frame_shift)
     if len(frames) < shift + 1:
         raise InferError(f"--images holds {len(frames)} frames; frame shift {shift} needs "

@@ -2,7 +2,7 @@
 
 Distributed: launched by ``torchrun`` (env ``WORLD_SIZE`` > 1) it joins a process group (NCCL on
 CUDA, gloo on CPU), wraps each trainable model in DDP, gives each rank its own slice of the data
-stream (:class:`trainer.data.StepSampler`), and only rank 0 validates and writes files.
+stream (:class:`trainer.data.pairs.StepSampler`), and only rank 0 validates and writes files.
 ``batch_size`` is per process.
 
 Failures (docs/safety.md): a data error (a corrupt or invalid file: ``DatasetError``, one line
@@ -34,20 +34,13 @@ from stillbox_gen.safepath import remove_stale
 
 from .checkpoint import CheckpointError, load_checkpoint, load_models, save_checkpoint, unwrap
 from .config import RunConfig
-from .data import batch_to, eval_loader
+from .data.pairs import batch_to, eval_loader
+from .data.streaming import make_train_loader, train_datasets
+from .device import resolve_device
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
 
 # ----------------------------------------------------------------------------- setup helpers
-
-
-def resolve_device(name: str, local_rank: int = 0) -> torch.device:
-    """"auto" = CUDA (this rank's GPU) when present, else CPU."""
-    if name == "auto":
-        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and local_rank:
-        return torch.device(f"cuda:{local_rank}")
-    return torch.device(name)
 
 
 def init_distributed(device_name: str) -> tuple[int, int, int]:
@@ -129,7 +122,7 @@ def validate(method, models: dict[str, nn.Module], loader, cfg: RunConfig,
             ok = np.isfinite(v)
             sums[key] = sums.get(key, 0.0) + float(v[ok].sum())
             counts[key] = counts.get(key, 0) + int(ok.sum())
-        if k == 0 and want_images and hasattr(method, "visualize"):
+        if k == 0 and want_images:
             images = method.visualize(bare, batch, cfg)
     set_train_mode(bare, cfg)
     return {k: sums[k] / counts[k] if counts[k] else float("nan") for k in sums}, images
@@ -184,9 +177,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if world > 1:
         models = {n: _ddp(m, device) for n, m in models.items()}
 
-    # ---- data
-    from .streaming import make_train_loader, train_datasets  # also --data stream:PRESET
-
+    # ---- data (a folder, or scenes rendered on the fly: --data stream:PRESET)
     train_ds, val_ds = train_datasets(method, cfg)
     pin = device.type == "cuda"
     loader = iter(make_train_loader(train_ds, t.batch_size, cfg.data.workers, t.seed, rank,

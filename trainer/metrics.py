@@ -1,4 +1,5 @@
-"""THE depth metrics implementation (Eigen et al.), shared by every method and study.
+"""THE metrics implementation: depth (Eigen et al.) and pose errors, shared by every method's
+validation, ``eval``, the PoseNet evaluation and the study.
 
 Pure functions on torch tensors (numpy arrays are accepted and converted). Shapes: ``pred``,
 ``gt`` and ``valid`` are ``(B, H, W)`` or ``(H, W)``; depths in metres; ``valid`` bool.
@@ -18,6 +19,14 @@ Protocol, stated once and applied nowhere else:
 Scale modes (label the results with them): :func:`scale_gt_median` (per-image median ratio, the
 usual but unrealistic protocol) and :func:`scale_from_displacement` (DepthNet's convention,
 ``depth = output * d / D0`` with the real displacement ``d``, what a speedometer gives).
+:func:`scaled_metrics` is THE evaluation protocol built on them: from DepthNet's output, the GT
+depth and the displacement, the per-image metrics under ``pose_scale`` and ``gt_scale``
+(the latter median-scales the pose-scaled depth); every evaluation calls it.
+
+Pose errors (radians; no hidden scaling): both arguments are relative transforms with the SAME
+convention, ``T_i_t (..., 4, 4)`` (frame-t points into frame i, docs/unsupervised.md); compare
+like with like. Translation direction is scale-free, so a monocular PoseNet can be judged
+without any scale alignment.
 """
 
 from __future__ import annotations
@@ -27,6 +36,8 @@ from collections.abc import Hashable, Sequence
 
 import numpy as np
 import torch
+
+from .geometry import rotation_angle
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "mae")
 METRIC_LABELS = {
@@ -77,6 +88,31 @@ def scale_gt_median(pred, gt, valid) -> torch.Tensor:
             med = pred[b][m].median()
             if med > 0:
                 out[b] = pred[b] * (gt[b][m].median() / med)
+    return out
+
+
+SCALES = ("pose_scale", "gt_scale")
+
+
+def scaled_metrics(output, gt, displacement, nominal: float = 0.3, max_depth: float = 100.0,
+                   scales: Sequence[str] = SCALES) -> dict[str, dict[str, torch.Tensor]]:
+    """THE evaluation protocol: ``{scale: per_image_metrics(...)}`` for each of ``scales``.
+
+    output: ``(B, H, W)`` DepthNet output in nominal-displacement metres (at ``gt``'s size);
+    gt: ``(B, H, W)`` planar z-depth, metres; displacement: ``(B,)`` metres between the two
+    camera centres. Valid pixels: :func:`valid_depth_mask` (``0 < gt`` and ``gt * D0 / d <=
+    max_depth``). ``pose_scale``: ``output * d / D0``; ``gt_scale``: that depth rescaled per
+    image by ``median(gt) / median(depth)`` (:func:`scale_gt_median`)."""
+    unknown = set(scales) - set(SCALES)
+    if unknown:
+        raise ValueError(f"unknown scale {sorted(unknown)[0]!r}: choose from {SCALES}")
+    valid = valid_depth_mask(gt, displacement, nominal, max_depth)
+    depth = scale_from_displacement(output, displacement, nominal)
+    out = {}
+    if "pose_scale" in scales:
+        out["pose_scale"] = per_image_metrics(depth, gt, valid)
+    if "gt_scale" in scales:
+        out["gt_scale"] = per_image_metrics(scale_gt_median(depth, gt, valid), gt, valid)
     return out
 
 
@@ -146,3 +182,49 @@ class MetricAccumulator:
 
     def groups(self) -> list[Hashable]:
         return sorted(k for k in set(self._n) | set(self._skipped) if k is not None)
+
+
+# ----------------------------------------------------------------------------- pose errors
+
+
+def rotation_error(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
+    """Geodesic angle ``(...,)`` radians in ``[0, pi]`` of ``R_pred^T R_gt`` (``(..., 3, 3)``)."""
+    return rotation_angle(R_pred.transpose(-1, -2) @ R_gt)
+
+
+def translation_direction_error(t_pred: torch.Tensor, t_gt: torch.Tensor,
+                                eps: float = 1e-12) -> torch.Tensor:
+    """Angle ``(...,)`` radians in ``[0, pi]`` between translations ``(..., 3)``; the atan2 form
+    is accurate for small angles. Zero-length vectors give NaN (the direction is undefined)."""
+    cross = torch.linalg.cross(t_pred, t_gt, dim=-1).norm(dim=-1)
+    dot = (t_pred * t_gt).sum(-1)
+    ang = torch.atan2(cross, dot)
+    bad = (t_pred.norm(dim=-1) < eps) | (t_gt.norm(dim=-1) < eps)
+    return torch.where(bad, torch.full_like(ang, float("nan")), ang)
+
+
+def pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``{"rot_err": (...,), "trans_dir_err": (...,), "trans_ratio": (...,)}`` for transforms
+    ``(..., 4, 4)``; ``trans_ratio = |t_pred| / |t_gt|`` (1 = right scale)."""
+    tp, tg = T_pred[..., :3, 3], T_gt[..., :3, 3]
+    return {
+        "rot_err": rotation_error(T_pred[..., :3, :3], T_gt[..., :3, :3]),
+        "trans_dir_err": translation_direction_error(tp, tg),
+        "trans_ratio": tp.norm(dim=-1) / tg.norm(dim=-1),
+    }
+
+
+def window_pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor, others: torch.Tensor,
+                       has_rotation: torch.Tensor,
+                       has_translation: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-window mean over frames ``i != t`` of the rotation error and the translation
+    direction error (radians): ``{"rot_err": (B,), "trans_dir_err": (B,)}``, NaN where the
+    ground truth lacks that part. T_pred, T_gt: ``(B, N, 4, 4)`` ``T_i_t``; others:
+    ``(B, N-1) int64`` positions ``i != t``; has_rotation / has_translation: ``(B,) bool``."""
+    b = torch.arange(T_gt.shape[0], device=T_gt.device)[:, None]
+    Tp, Tg = T_pred[b, others], T_gt[b, others]  # (B, N-1, 4, 4)
+    rot = rotation_error(Tp[..., :3, :3], Tg[..., :3, :3]).mean(-1)
+    rot = torch.where(has_rotation, rot, torch.full_like(rot, float("nan")))
+    tdir = translation_direction_error(Tp[..., :3, 3], Tg[..., :3, 3]).mean(-1)
+    tdir = torch.where(has_translation, tdir, torch.full_like(tdir, float("nan")))
+    return {"rot_err": rot, "trans_dir_err": tdir}

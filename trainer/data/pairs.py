@@ -81,6 +81,23 @@ def depthnet_input(ref: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
     return torch.cat([images_to_float(ref), images_to_float(tgt)], dim=1)
 
 
+def stabilized_ref(batch: PairBatch) -> torch.Tensor:
+    """First frame warped by the ground-truth rotation (K R_ref_tgt K^-1): the first image as
+    seen with the second frame's orientation, so only translation is left. ``(B, 3, H, W)``
+    float in [0, 1]."""
+    from ..geometry import rotation_warp
+
+    ref = images_to_float(batch.ref)
+    warped, _ = rotation_warp(ref, batch.T_ref_tgt[:, :3, :3].float(), batch.K.float())
+    return warped
+
+
+def pair_input(batch: PairBatch, stabilize: bool) -> torch.Tensor:
+    """DepthNet input ``(B, 6, H, W)`` float [0, 1] of a batch, optionally GT-stabilised."""
+    ref = stabilized_ref(batch) if stabilize else batch.ref
+    return depthnet_input(ref, batch.tgt)
+
+
 # ----------------------------------------------------------------------------- targets
 
 

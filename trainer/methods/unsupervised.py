@@ -9,13 +9,14 @@ translations are scaled by ``D0 / (eps + |t_r_t|)``; every other frame i is warp
 target, ``Î_i(p) = I_i(K T_i_t ζ(p) K^-1 p)``; the loss is
 ``Σ_s 2^-s (Σ_i [L1(Î_i, I_t) − α SSIM(Î_i, I_t)] + λ L_g(ζ_s))`` over valid pixels.
 
-Models: ``{"depthnet": DepthNet, "posenet": PoseNet}``. Batches: :class:`trainer.sequences.
-SequenceBatch`. Plugs into :mod:`trainer.methods` as ``"unsupervised"``; options are
-:class:`UnsupervisedOptions` (one ``fit`` flag each).
+Models: ``{"depthnet": DepthNet, "posenet": PoseNet}``. Batches:
+:class:`trainer.data.sequences.SequenceBatch`. Plugs into :mod:`trainer.methods` as
+``"unsupervised"``; options are :class:`UnsupervisedOptions` (one ``fit`` flag each).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -24,55 +25,63 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from . import geometry as G
-from .config import ConfigError, RunConfig, _f
-from .data import images_to_float
-from .metrics import per_image_metrics, scale_from_displacement, scale_gt_median, valid_depth_mask
-from .models import build_depthnet
-from .models.posenet import PoseNet, pose_matrices, relative_to_target
+from stillbox_gen.dataclass_io import option
+
+from .. import geometry as G
+from ..checkpoint import load_models
+from ..config import ConfigError, RunConfig
+from ..data.pairs import images_to_float
+from ..data.sequences import SequenceBatch, is_footage_folder, open_sequences
+from ..data.streaming import WindowChunk, open_stream, sequence_windows
+from ..geometry import gt_relative_poses
+from ..metrics import scaled_metrics, window_pose_errors
+from ..models import build_depthnet
+from ..models.posenet import PoseNet, pose_matrices, relative_to_target
+from . import EvalModels, PosePrediction
 from .photometric import (
     SMOOTHNESS,
     edge_aware_disparity_smoothness,
     laplacian_smoothness,
     photometric_loss,
 )
-from .pose_metrics import rotation_error, translation_direction_error
-from .sequences import SequenceBatch, is_footage_folder, open_sequences
 
 
 @dataclass(frozen=True)
 class UnsupervisedOptions:
-    seq_length: int = _f(3, "frames per sample N (the paper: 3 or 5)")
-    frame_gap: int = _f(1, "frame-index step between consecutive frames of a sample")
-    supervise_rotation: bool = _f(False, "stabilise and warp with the GT/IMU rotation; PoseNet's "
-                                         "translation drives the warp (orientation supervision)")
-    rotation_loss_weight: float = _f(10.0, "with --supervise-rotation: weight of the L1 loss "
-                                           "(rad) of PoseNet's rotation vectors vs GT (0 = no "
-                                           "rotation head)")
-    supervise_translation: bool = _f(False, "warp with the GT/odometry translation direction "
-                                            "(|t| is normalised away); PoseNet's translation is "
-                                            "trained on it by a cosine loss")
-    translation_loss_weight: float = _f(1.0, "with --supervise-translation: weight of PoseNet's "
-                                             "1 - cos(t, t_GT) (0 = PoseNet not trained)")
-    ssim_alpha: float = _f(0.075, "alpha in L1 - alpha * SSIM (3x3 Gaussian windows)")
-    smooth_weight: float = _f(3.0, "lambda, weight of the smoothness term")
-    smoothness: str = _f("laplacian", "paper: depth Laplacian / mean depth, edge-weighted; "
-                         "public code: 2nd-order edge-aware disparity", tuple(SMOOTHNESS))
+    seq_length: int = option(3, "frames per sample N (the paper: 3 or 5)")
+    frame_gap: int = option(1, "frame-index step between consecutive frames of a sample")
+    supervise_rotation: bool = option(
+        False, "stabilise and warp with the GT/IMU rotation; PoseNet's translation drives the "
+        "warp (orientation supervision)")
+    rotation_loss_weight: float = option(
+        10.0, "with --supervise-rotation: weight of the L1 loss (rad) of PoseNet's rotation "
+        "vectors vs GT (0 = no rotation head)")
+    supervise_translation: bool = option(
+        False, "warp with the GT/odometry translation direction (|t| is normalised away); "
+        "PoseNet's translation is trained on it by a cosine loss")
+    translation_loss_weight: float = option(
+        1.0, "with --supervise-translation: weight of PoseNet's 1 - cos(t, t_GT) (0 = PoseNet "
+        "not trained)")
+    ssim_alpha: float = option(0.075, "alpha in L1 - alpha * SSIM (3x3 Gaussian windows)")
+    smooth_weight: float = option(3.0, "lambda, weight of the smoothness term")
+    smoothness: str = option(
+        "laplacian", "paper: depth Laplacian / mean depth, edge-weighted; public code: "
+        "2nd-order edge-aware disparity", tuple(SMOOTHNESS))
     # 0.003 (= gamma 0.77 for an image in grey levels 0..255): on the calibrated Still Box
     # scenes (format 2; far, sub-pixel parallax at 64 px) gamma 0.01 made a constant map
     # cheaper than the true depth with lambda = 3, as gamma 1 did on the old near scenes
     # (bench/unsup_landscape.py, docs/unsupervised.md).
-    smooth_edge_scale: float = _f(0.003, "gamma of the laplacian smoothness' image weight "
-                                         "exp(-|grad I| / gamma), image in [0, 1]")
-    smooth_kappa: float = _f(1.0, "kappa of the edge_aware_disparity smoothness")
-    norm_eps: float = _f(1e-5, "eps in the translation normalisation D0 / (eps + |t_ref|)")
-    num_scales: int = _f(5, "DepthNet scales in the loss, finest first (1..5)")
-    upsample_depth: bool = _f(True, "warp at image size with upsampled depth (else area-"
-                                    "downsample images and K to each depth scale)")
-    flips: bool = _f(True, "random horizontal flips of training samples")
-    pose_batch_norm: bool = _f(False, "BatchNorm in PoseNet")
-    image_height: int = _f(0, "resize frames to this height (0 = as stored; K follows)")
-    image_width: int = _f(0, "resize frames to this width (0 = as stored; K follows)")
+    smooth_edge_scale: float = option(0.003, "gamma of the laplacian smoothness' image weight "
+                                             "exp(-|grad I| / gamma), image in [0, 1]")
+    smooth_kappa: float = option(1.0, "kappa of the edge_aware_disparity smoothness")
+    norm_eps: float = option(1e-5, "eps in the translation normalisation D0 / (eps + |t_ref|)")
+    num_scales: int = option(5, "DepthNet scales in the loss, finest first (1..5)")
+    upsample_depth: bool = option(True, "warp at image size with upsampled depth (else area-"
+                                        "downsample images and K to each depth scale)")
+    flips: bool = option(True, "random horizontal flips of training samples")
+    pose_batch_norm: bool = option(False, "BatchNorm in PoseNet")
+    image_height: int = option(0, "resize frames to this height (0 = as stored; K follows)")
+    image_width: int = option(0, "resize frames to this width (0 = as stored; K follows)")
 
     def validate(self) -> None:
         checks = [(self.seq_length >= 2, "seq_length", ">= 2"),
@@ -97,7 +106,7 @@ class UnsupervisedOptions:
 
 
 def build_models(cfg: RunConfig) -> dict[str, nn.Module]:
-    o = cfg.options or UnsupervisedOptions()
+    o = cfg.options
     return {"depthnet": build_depthnet(cfg.model),
             "posenet": PoseNet(o.seq_length, rotation=o.posenet_rotation,
                                batch_norm=o.pose_batch_norm)}
@@ -123,18 +132,6 @@ def _fp32(x: torch.Tensor):
     """Geometry and losses run in float32 even under bf16 autocast (pixel coordinates in bf16
     would be off by up to a quarter pixel at 64 px)."""
     return torch.autocast(x.device.type, enabled=False)
-
-
-def gt_relative_poses(poses: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
-    """``T_i_t = inv(T_w_i) @ T_w_t`` from window poses ``(B, N, 4, 4)`` and ``tgt (B,)``.
-    Rotation and translation are composed separately so that an unknown (NaN) translation
-    leaves the rotation intact."""
-    b = torch.arange(poses.shape[0], device=poses.device)
-    R, t = poses[..., :3, :3], poses[..., :3, 3]
-    Rt = R.transpose(-1, -2)
-    R_rel = Rt @ R[b, tgt][:, None]
-    t_rel = (Rt @ (t[b, tgt][:, None] - t)[..., None])[..., 0]
-    return G.make_transform(R_rel.flatten(0, 1), t_rel.flatten(0, 1)).view(poses.shape)
 
 
 def normalize_translations(T: torch.Tensor, ref: torch.Tensor, D0: float,
@@ -267,18 +264,13 @@ def pose_error_logs(f: Forward, batch: SequenceBatch) -> dict[str, torch.Tensor]
 
 def _pose_error_logs(f: Forward, batch: SequenceBatch) -> dict[str, torch.Tensor]:
     T_gt = gt_relative_poses(batch.poses.float(), batch.tgt)
-    b = torch.arange(T_gt.shape[0], device=T_gt.device)[:, None]
-    Tp, Tg = f.T_pred[b, f.others], T_gt[b, f.others]  # (B, N-1, 4, 4)
-    rot = rotation_error(Tp[..., :3, :3], Tg[..., :3, :3]).mean(-1)
-    rot = torch.where(batch.has_rotation, rot, torch.full_like(rot, float("nan")))
-    tdir = translation_direction_error(Tp[..., :3, 3], Tg[..., :3, 3]).mean(-1)
-    tdir = torch.where(batch.has_translation, tdir, torch.full_like(tdir, float("nan")))
-    return {"rot_err": rot, "trans_dir_err": tdir}
+    return window_pose_errors(f.T_pred, T_gt, f.others, batch.has_rotation,
+                              batch.has_translation)
 
 
 def training_step(models, batch: SequenceBatch, cfg: RunConfig):
     """One loss evaluation: ``(loss scalar, logs of scalar tensors)``."""
-    o = cfg.options or UnsupervisedOptions()
+    o = cfg.options
     f = forward(models, batch, o, cfg.data.nominal_displacement)
     imgs = images_to_float(batch.imgs)
     loss, photos, smooths = reconstruction_losses(f, imgs, batch.K.float(), o)
@@ -301,7 +293,7 @@ def training_step(models, batch: SequenceBatch, cfg: RunConfig):
 def validation_step(models, batch: SequenceBatch, cfg: RunConfig) -> dict[str, torch.Tensor]:
     """Per-sample photometric loss (finest scale), pose errors and, with GT depth, pose-scale
     depth metrics of the batch's (tgt, ref) pair stabilised as in training."""
-    o, d = cfg.options or UnsupervisedOptions(), cfg.data
+    o, d = cfg.options, cfg.data
     f = forward(models, batch, o, d.nominal_displacement)
     _, photos, _ = reconstruction_losses(f, images_to_float(batch.imgs), batch.K.float(),
                                          o, per_sample=True)
@@ -312,17 +304,16 @@ def validation_step(models, batch: SequenceBatch, cfg: RunConfig) -> dict[str, t
 
 
 def depth_metrics_for(f: Forward, batch: SequenceBatch, d) -> dict[str, torch.Tensor]:
-    """Per-sample Abs Rel etc. of ζ at image size: pose scale (``ζ · |t_r_t^GT| / D0``, the
-    speedometer) and GT median scale, via :mod:`trainer.metrics`."""
+    """Per-sample Abs Rel etc. of ζ at image size for the batch's (tgt, ref) pair, by
+    :func:`trainer.metrics.scaled_metrics`: pose scale (``ζ · |t_r_t^GT| / D0``, the
+    speedometer) and GT median scale."""
     b = torch.arange(len(batch.tgt), device=batch.tgt.device)
     gt = batch.depth[b, batch.tgt, 0]  # (B, H, W) metres
     disp = gt_relative_poses(batch.poses.double(), batch.tgt)[b, batch.ref, :3, 3].norm(dim=-1)
     pred = F.interpolate(f.depths[0], gt.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
-    valid = valid_depth_mask(gt, disp, d.nominal_displacement, d.max_depth)
-    m = per_image_metrics(scale_from_displacement(pred, disp, d.nominal_displacement), gt, valid)
-    med = per_image_metrics(scale_gt_median(pred, gt, valid), gt, valid)
-    return {"abs_rel": m["abs_rel"], "a1": m["a1"], "rmse": m["rmse"],
-            "abs_rel_gt_median": med["abs_rel"]}
+    m = scaled_metrics(pred, gt, disp, d.nominal_displacement, d.max_depth)
+    return {"abs_rel": m["pose_scale"]["abs_rel"], "a1": m["pose_scale"]["a1"],
+            "rmse": m["pose_scale"]["rmse"], "abs_rel_gt_median": m["gt_scale"]["abs_rel"]}
 
 
 class UnsupervisedMethod:
@@ -336,7 +327,7 @@ class UnsupervisedMethod:
         return build_models(cfg)
 
     def train_datasets(self, cfg: RunConfig):
-        o, d = cfg.options or UnsupervisedOptions(), cfg.data
+        o, d = cfg.options, cfg.data
         footage = is_footage_folder(d.root, d.val_split)
         self.best_metric = "photo" if footage else "abs_rel"
         kw = dict(image_size=o.image_size)
@@ -355,33 +346,50 @@ class UnsupervisedMethod:
                               f"scene; missing in {no_t[0]!r}")
         return train, val
 
+    def stream_datasets(self, cfg: RunConfig, spec):
+        """Training windows of streamed scenes; validation windows (with depth) of the
+        spec's validation scenes."""
+        o, d = cfg.options, cfg.data
+        make = WindowChunk(o.seq_length, o.frame_gap, cfg.train.seed, o.flips, o.image_size,
+                           spec.samples_per_scene)
+        return open_stream(spec, make, lambda seqs: sequence_windows(
+            seqs, o.seq_length, o.frame_gap, with_depth=True, image_size=o.image_size),
+            in_subprocess=d.workers > 0)
+
     def training_step(self, models, batch, cfg):
         return training_step(models, batch, cfg)
 
     def validation_step(self, models, batch, cfg):
         return validation_step(models, batch, cfg)
 
-    def eval_stabilize(self, cfg: RunConfig) -> bool:
-        """DepthNet alone (trainer.evaluate) gets GT-stabilised pairs: it was trained on
-        stabilised references."""
-        return True
+    def visualize(self, models, batch, cfg) -> dict:
+        return {}
 
-    def evaluate_checkpoint(self, checkpoint, data_root, split="test", **kw) -> dict:
-        return evaluate_unsupervised(checkpoint, data_root, split, **kw)
+    def eval_models(self, state, cfg: RunConfig, device, frame_shift=None,
+                    posenet: bool = False) -> EvalModels:
+        """DepthNet (evaluated on GT-stabilised pairs: it was trained on stabilised
+        references) and, with ``posenet`` and a checkpoint that has one, PoseNet; windows of
+        the run's ``seq_length`` / ``frame_gap`` / image size. ``pose`` runs :func:`forward`
+        with the rotation and translation supervision off (they change the warp only, not ζ
+        nor PoseNet's poses)."""
+        o = cfg.options
+        with_pose = posenet and "posenet" in state["models"]
+        models = build_models(cfg) if with_pose else {"depthnet": build_depthnet(cfg.model)}
+        load_models(state, models, only=("depthnet", "posenet") if with_pose else ("depthnet",))
+        for m in models.values():
+            m.to(device).eval()
+        pose = None
+        if with_pose:
+            plain = dataclasses.replace(o, supervise_rotation=False, supervise_translation=False)
+            D0 = cfg.data.nominal_displacement
 
+            def pose(batch: SequenceBatch, ref: torch.Tensor, gt_stabilize: bool):
+                f = forward(models, batch, plain, D0, ref=ref, gt_stabilize=gt_stabilize)
+                size = batch.imgs.shape[-2:]
+                depth = F.interpolate(f.depths[0], size, mode="bilinear",
+                                      align_corners=False)[:, 0]
+                return PosePrediction(depth, f.T_pred, f.others)
 
-# ----------------------------------------------------------------------------- evaluation
-
-
-def evaluate_unsupervised(checkpoint, data_root, split: str = "test", **kw) -> dict:
-    """Depth (PoseNet vs GT stabilisation) and pose evaluation of a checkpoint with a PoseNet:
-    see :func:`trainer.pose_metrics.evaluate_posenet_checkpoint`."""
-    from .pose_metrics import evaluate_posenet_checkpoint
-
-    return evaluate_posenet_checkpoint(checkpoint, data_root, split, **kw)
-
-
-def format_unsupervised_table(result: dict) -> str:
-    from .pose_metrics import format_posenet_table
-
-    return format_posenet_table(result)
+        return EvalModels(cfg, models["depthnet"], stabilize=True, frames=o.seq_length,
+                          gap=o.frame_gap, image_size=o.image_size, pose=pose,
+                          pose_rotation=o.posenet_rotation)

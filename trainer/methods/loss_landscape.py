@@ -3,8 +3,8 @@
 A diagnostic for the loss weights (λ, γ, α) and the frame spacing: for the method to learn
 depth, the loss with GT pose must be lowest at the GT depth, not at a blurred, constant, scaled
 or infinitely far one. :func:`depth_candidates` builds those maps, :func:`loss_at_depth`
-evaluates the training loss of :mod:`trainer.unsupervised` on them (``bench/unsup_landscape.py``
-prints the table; docs/unsupervised.md has the measured one).
+evaluates the training loss of :mod:`trainer.methods.unsupervised` on them
+(``bench/unsup_landscape.py`` prints the table; docs/unsupervised.md has the measured one).
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .data import images_to_float
-from .sequences import SequenceBatch
+from ..data.pairs import images_to_float
+from ..data.sequences import SequenceBatch
 from .unsupervised import (
     Forward,
     UnsupervisedOptions,

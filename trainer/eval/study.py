@@ -18,20 +18,21 @@ Every checkpoint is evaluated on every level with its DepthNet input:
 
 Pairs: supervised checkpoints ``(i, i + frame_shift)`` (as ``stillbox-train eval``);
 unsupervised ones windows of the run's ``seq_length`` / ``frame_gap``, target = the middle
-frame, every other frame in turn the reference (as :func:`trainer.unsupervised.
-evaluate_unsupervised`). Metrics (:mod:`trainer.metrics`) under ``pose_scale`` (``output * d /
-D0`` with the real displacement d) and ``gt_scale`` (per-image median ratio).
+frame, every other frame in turn the reference (as
+:func:`trainer.eval.posenet.evaluate_posenet_checkpoint`): whatever the checkpoint's method
+says (:class:`trainer.methods.EvalModels`). Metrics by :func:`trainer.metrics.scaled_metrics`
+under ``pose_scale`` (``output * d / D0`` with the real displacement d) and ``gt_scale``
+(per-image median ratio).
 
 ``--train`` also trains one model per level (``fit``, small budget) on a training set of that
 level (seed ``--train-seed``, never the test seed) and evaluates those models on every level.
 Outputs: ``study_config.json`` (rerun with ``--config``), ``results.json``, ``results.csv``,
-``rotation_study.png``, ``report.md`` (:mod:`trainer.study_report`).
+``rotation_study.png``, ``report.md`` (:mod:`trainer.eval.study_report`).
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import math
@@ -42,24 +43,29 @@ from typing import Any
 
 import torch
 
+from stillbox_gen.boundary import OneLineParser
 from stillbox_gen.config import ConfigError as GenConfigError
 from stillbox_gen.config import GeneratorConfig
 from stillbox_gen.index import open_resolution_root
 
-from .config import ConfigError
+from .. import geometry as G
+from ..data.pairs import batch_to, eval_loader, images_to_float
+from ..data.streaming import sequence_windows
+from ..device import resolve_device
+from ..errors import ConfigError
+from ..fit_args import build_fit_config
+from ..geometry import gt_relative_poses
+from ..methods import METHODS, EvalModels
+from ..metrics import SCALES, MetricAccumulator, scaled_metrics, window_pose_errors
+from .evaluate import load_for_eval
 
 MODES = ("unstabilized", "gt_stabilized", "posenet_stabilized")
-SCALES = ("pose_scale", "gt_scale")
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit code 2 (trainer.cli catches ConfigError)
-        raise ConfigError(f"study: {message}")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="stillbox-train study rotation",
-                description="Depth error vs rotation speed, with and without stabilisation.")
+    p = OneLineParser(prog="stillbox-train study rotation", help_hint=True,
+                      description="Depth error vs rotation speed, with and without "
+                                  "stabilisation.")
     p.add_argument("--checkpoint", action="append", default=[], metavar="[LABEL=]CKPT",
                    help="checkpoint to evaluate (repeatable); optional LABEL= names it")
     p.add_argument("--levels", default="0,0.1,0.3,1.0",
@@ -79,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--renderer", default="pyrender", choices=("pyrender", "fake"),
                    help=argparse.SUPPRESS)
     p.add_argument("--train", action="store_true", help="also train one model per level")
-    p.add_argument("--train-method", default="supervised", choices=("supervised", "unsupervised"))
+    p.add_argument("--train-method", default="supervised", choices=sorted(METHODS))
     p.add_argument("--train-scenes", type=int, default=100, help="training scenes per level")
     p.add_argument("--train-seed", type=int, default=0, help="training-set seed (!= --seed)")
     p.add_argument("--max-steps", type=int, default=200, help="optimiser steps per trained model")
@@ -173,53 +179,34 @@ def generate(cfg: GeneratorConfig, out: Path, a: argparse.Namespace) -> Path:
 
 @dataclass
 class StudyModel:
-    """A checkpoint ready for the study: models in eval mode and how to build its pairs."""
+    """A checkpoint ready for the study: its method's :class:`trainer.methods.EvalModels`
+    (models in eval mode, the windows to evaluate on) plus its label and file hash."""
 
     label: str
     path: str
-    cfg: Any  # trainer.config.RunConfig
-    depthnet: torch.nn.Module
-    posenet: torch.nn.Module | None
-    seq_length: int
-    gap: int
-    image_size: tuple[int, int] | None
+    models: EvalModels
     sha256: str
 
     @property
+    def cfg(self):  # trainer.config.RunConfig
+        return self.models.cfg
+
+    @property
     def modes(self) -> tuple[str, ...]:
-        return MODES if self.posenet is not None else MODES[:2]
+        m = self.models
+        return MODES if m.pose is not None and m.pose_rotation else MODES[:2]
 
 
 def load_model(spec: str, device: torch.device, frame_shift: int | None) -> StudyModel:
     """``[LABEL=]PATH`` -> :class:`StudyModel` (CheckpointError when unusable)."""
-    from .checkpoint import config_from_checkpoint, load_checkpoint, load_models
-
     label, eq, path = spec.partition("=")
     if not eq or not label or Path(spec).is_file():
         label, path = "", spec
-    state = load_checkpoint(path)
-    cfg = config_from_checkpoint(state)
-    if cfg.method == "unsupervised":
-        from .unsupervised import UnsupervisedOptions, build_models
-
-        o = cfg.options or UnsupervisedOptions()
-        models = build_models(cfg)
-        only = ("depthnet", "posenet") if o.posenet_rotation and "posenet" in state["models"] \
-            else ("depthnet",)
-        load_models(state, models, only=only)
-        posenet = models["posenet"].to(device).eval() if "posenet" in only else None
-        n, gap, size = o.seq_length, o.frame_gap, o.image_size
-    else:
-        from .models import build_depthnet
-
-        models = {"depthnet": build_depthnet(cfg.model)}
-        load_models(state, models, only=("depthnet",))
-        posenet, n, gap, size = None, 2, int(frame_shift or cfg.data.frame_shift), None
+    models = load_for_eval(path, device, frame_shift=frame_shift, posenet=True)
     p = Path(path)
-    label = label or f"{cfg.method}:{p.parent.name}/{p.name}"
+    label = label or f"{models.cfg.method}:{p.parent.name}/{p.name}"
     sha = hashlib.sha256(p.read_bytes()).hexdigest()
-    return StudyModel(label, str(path), cfg, models["depthnet"].to(device).eval(), posenet, n,
-                      gap, size, sha)
+    return StudyModel(label, str(path), models, sha)
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -230,31 +217,15 @@ def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
                    max_pairs: int = 0) -> dict[str, Any]:
     """Metrics of one model on one level's sequences: ``{mode: {scale: metrics}}`` plus
     ``pairs`` and (with PoseNet) ``posenet_rot_err_deg``."""
-    import torch.nn.functional as F
-
-    from . import geometry as G
-    from .data import batch_to, eval_loader, images_to_float
-    from .metrics import (
-        MetricAccumulator,
-        per_image_metrics,
-        scale_from_displacement,
-        scale_gt_median,
-        valid_depth_mask,
-    )
-    from .streaming import sequence_windows
-    from .unsupervised import UnsupervisedOptions, forward, gt_relative_poses, pose_error_logs
-
-    d = m.cfg.data
-    ds = sequence_windows(seqs, m.seq_length, m.gap, with_depth=True, image_size=m.image_size)
-    refs = [r for r in range(m.seq_length) if r != m.seq_length // 2]
+    e = m.models
+    d = e.cfg.data
+    ds = sequence_windows(seqs, e.frames, e.gap, with_depth=True, image_size=e.image_size)
+    refs = [r for r in range(e.frames) if r != e.frames // 2]
     per_window = len(refs)
     if max_pairs and len(ds) * per_window > max_pairs:
         keep = torch.linspace(0, len(ds) - 1, max(1, max_pairs // per_window)).round().long()
         ds = torch.utils.data.Subset(ds, sorted(set(keep.tolist())))
     accs = {(mode, s): MetricAccumulator() for mode in m.modes for s in SCALES}
-    o = m.cfg.options if m.cfg.method == "unsupervised" else UnsupervisedOptions()
-    o_pose = dataclasses.replace(o, supervise_rotation=False, supervise_translation=False)
-    models = {"depthnet": m.depthnet, "posenet": m.posenet}
     rot_err, pairs = [], 0
     for batch in eval_loader(ds, batch_size, 0):
         batch = batch_to(batch, device)
@@ -266,24 +237,24 @@ def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
         for r in refs:
             ref = torch.full_like(tgt, r)
             disp = T_gt[b, ref, :3, 3].norm(dim=-1)
-            valid = valid_depth_mask(gt, disp, d.nominal_displacement, d.max_depth)
             for mode in m.modes:
                 if mode == "posenet_stabilized":
-                    f = forward(models, batch, o_pose, d.nominal_displacement, ref=ref,
-                                gt_stabilize=False)
-                    out = F.interpolate(f.depths[0], gt.shape[-2:], mode="bilinear",
-                                        align_corners=False)[:, 0]
+                    p = e.pose(batch, ref, False)
+                    out = p.depth
                     if r == refs[0]:
-                        rot_err.append(pose_error_logs(f, batch)["rot_err"].cpu())
+                        T_gt32 = gt_relative_poses(batch.poses.float(), tgt)
+                        rot_err.append(window_pose_errors(
+                            p.T_pred, T_gt32, p.others, batch.has_rotation,
+                            batch.has_translation)["rot_err"].cpu())
                 else:
                     src = imgs[b, ref]
                     if mode == "gt_stabilized":
                         src, _ = G.rotation_warp(src, T_gt[b, ref, :3, :3].float(), K)
-                    out = m.depthnet.predict(torch.cat([src, imgs[b, tgt]], dim=1))
-                pose = scale_from_displacement(out.float(), disp, d.nominal_displacement)
-                preds = {"pose_scale": pose, "gt_scale": scale_gt_median(pose, gt, valid)}
+                    out = e.depthnet.predict(torch.cat([src, imgs[b, tgt]], dim=1))
+                metrics = scaled_metrics(out.float(), gt, disp, d.nominal_displacement,
+                                         d.max_depth)
                 for s in SCALES:
-                    accs[mode, s].add(per_image_metrics(preds[s], gt, valid))
+                    accs[mode, s].add(metrics[s])
             pairs += len(tgt)
     res: dict[str, Any] = {mode: {s: accs[mode, s].result() for s in SCALES} for mode in m.modes}
     res["pairs"] = pairs
@@ -297,9 +268,8 @@ def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
 
 def train_level(a: argparse.Namespace, level: float, root: Path, run_dir: Path) -> Path:
     """Train (or reuse / resume) one model on ``root`` with ``fit``; returns its last.pt."""
-    from .checkpoint import load_checkpoint
-    from .cli import build_fit_config
-    from .loop import fit
+    from ..checkpoint import load_checkpoint
+    from ..loop import fit
 
     last = run_dir / "last.pt"
     argv = ["--out", str(run_dir), "--data", str(root), "--method", a.train_method,
@@ -319,7 +289,6 @@ def train_level(a: argparse.Namespace, level: float, root: Path, run_dir: Path) 
 
 def run_study(a: argparse.Namespace) -> dict[str, Any]:
     """Generate, (train,) evaluate and report; returns the results dict (results.json)."""
-    from .loop import resolve_device
     from .study_report import write_outputs
 
     out = Path(a.out)
@@ -352,7 +321,7 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
                     rows.append({"checkpoint": m.label, "method": m.cfg.method,
                                  "train_level": trained.get(m.label), "stabilization": mode,
                                  "level": lv, "level_deg_s": math.degrees(lv), "scale": s,
-                                 "pairs": res["pairs"], "pair_gap": m.gap,
+                                 "pairs": res["pairs"], "pair_gap": m.models.gap,
                                  "posenet_rot_err_deg": res.get("posenet_rot_err_deg"),
                                  **res[mode][s]})
     frames = test_cfgs[a.levels[0]].trajectory.num_frames
@@ -363,7 +332,8 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
         "displacement_range_m": list(test_cfgs[a.levels[0]].trajectory.displacement_range),
         "hfov_deg": test_cfgs[a.levels[0]].render.hfov_deg,
         "checkpoints": [{"label": m.label, "path": m.path, "sha256": m.sha256,
-                         "method": m.cfg.method, "pair_gap": m.gap, "seq_length": m.seq_length,
+                         "method": m.cfg.method, "pair_gap": m.models.gap,
+                         "seq_length": m.models.frames,
                          "train_level": trained.get(m.label)} for m in models],
         "train": {"method": a.train_method, "scenes": a.train_scenes, "seed": a.train_seed,
                   "max_steps": a.max_steps, "fit_args": a.fit_args} if a.train else None,

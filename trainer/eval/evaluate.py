@@ -1,8 +1,9 @@
 """Evaluate a checkpoint's DepthNet (of any method) on a split, under both scale protocols.
 
-Pairs are ``(i, i + frame_shift)`` of every scene (:class:`trainer.data.EvalPairs`), the depth
-is the second frame's. DepthNet's output (nominal displacement D0, bilinearly upsampled to the
-image size) is turned into metres two ways, reported in two labelled sections:
+Pairs are ``(i, i + frame_shift)`` of every scene (:class:`trainer.data.pairs.EvalPairs`), the
+depth is the second frame's. DepthNet's output (nominal displacement D0, bilinearly upsampled
+to the image size) is turned into metres two ways by :func:`trainer.metrics.scaled_metrics`
+(the one evaluation protocol), reported in two labelled sections:
 
 - ``pose_scale``: ``output * d / D0`` with ``d`` the real distance between the two camera
   centres (what a vehicle with a speedometer knows) - the realistic protocol;
@@ -26,43 +27,23 @@ import torch
 
 from stillbox_gen.progress import bar
 
-from .checkpoint import config_from_checkpoint, load_checkpoint, load_models
-from .data import EvalPairs, batch_to, eval_loader, load_sequences
-from .loop import resolve_device
-from .methods import pair_input
-from .metrics import (
-    METRIC_LABELS,
-    METRIC_NAMES,
-    MetricAccumulator,
-    per_image_metrics,
-    scale_from_displacement,
-    scale_gt_median,
-    valid_depth_mask,
-)
-from .models import build_depthnet
+from ..checkpoint import config_from_checkpoint, load_checkpoint
+from ..data.pairs import EvalPairs, batch_to, eval_loader, load_sequences, pair_input
+from ..device import resolve_device
+from ..methods import EvalModels, get_method
+from ..metrics import METRIC_LABELS, METRIC_NAMES, SCALES, MetricAccumulator, scaled_metrics
 
 DEFAULT_ROTATION_BINS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, math.inf)  # rad/s edges
-SCALES = ("pose_scale", "gt_scale")
 
 
-def load_depthnet(checkpoint: str | Path, device: torch.device):
-    """``(depthnet in eval mode on device, RunConfig)`` from a checkpoint of any method."""
+def load_for_eval(checkpoint: str | Path, device: torch.device, frame_shift: int | None = None,
+                  posenet: bool = False) -> EvalModels:
+    """A checkpoint of any method ready for evaluation on ``device``: its method's
+    ``eval_models`` (:class:`trainer.methods.EvalModels`; CheckpointError when unusable)."""
     state = load_checkpoint(checkpoint, map_location="cpu")
     cfg = config_from_checkpoint(state)
-    net = build_depthnet(cfg.model)
-    load_models(state, {"depthnet": net}, only=("depthnet",))
-    return net.to(device).eval(), cfg
-
-
-def auto_stabilize(cfg) -> bool:
-    """Whether a run's DepthNet expects GT-rotation-stabilised pairs: the method's
-    ``eval_stabilize(cfg)`` hook when it has one, else ``cfg.options.stabilize`` (False)."""
-    from .methods import get_method
-
-    hook = getattr(get_method(cfg.method), "eval_stabilize", None)
-    if hook is not None:
-        return bool(hook(cfg))
-    return bool(getattr(cfg.options, "stabilize", False))
+    return get_method(cfg.method).eval_models(state, cfg, device, frame_shift=frame_shift,
+                                              posenet=posenet)
 
 
 def _bin_label(lo: float, hi: float) -> str:
@@ -76,16 +57,18 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split: str = "test",
              workers: int = 0, max_pairs: int = 0) -> dict[str, Any]:
     """Metrics of ``checkpoint`` on ``split`` of resolution root ``data_root`` (see module doc).
 
-    ``stabilize``: "auto" (what the run trained with: ``options.stabilize``), "on" (warp the
-    first frame by the GT rotation), "off". Returns the JSON-able result dict.
+    ``stabilize``: "auto" (what the run's DepthNet was trained with, as its method says:
+    :attr:`trainer.methods.EvalModels.stabilize`), "on" (warp the first frame by the GT
+    rotation), "off". Returns the JSON-able result dict.
     """
     dev = resolve_device(device)
-    net, cfg = load_depthnet(checkpoint, dev)
+    models = load_for_eval(checkpoint, dev)
+    net, cfg = models.depthnet, models.cfg
     d = cfg.data
     shift = int(frame_shift or d.frame_shift)
     stab = {"on": True, "off": False}.get(stabilize)
     if stab is None:
-        stab = auto_stabilize(cfg)
+        stab = models.stabilize
     seqs = load_sequences(str(data_root), split)
     ds = EvalPairs(seqs, shift, d.max_depth, d.nominal_displacement, max_pairs=max_pairs)
     has_rotation = any(s.angular_speed > 0 for s in seqs)
@@ -96,16 +79,14 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split: str = "test",
     for batch in bar(loader, desc=f"eval {split}", unit="batch"):
         batch = batch_to(batch, dev)
         out = net.predict(pair_input(batch, stab)).float()
-        gt = batch.depth
-        valid = valid_depth_mask(gt, batch.displacement, d.nominal_displacement, d.max_depth)
-        pose = scale_from_displacement(out, batch.displacement, d.nominal_displacement)
-        preds = {"pose_scale": pose, "gt_scale": scale_gt_median(pose, gt, valid)}
+        metrics = scaled_metrics(out, batch.depth, batch.displacement, d.nominal_displacement,
+                                 d.max_depth)
         groups = None
         if has_rotation:
             w = batch.angular_speed.cpu().numpy()
             groups = [int(np.searchsorted(edges, x, side="right") - 1) for x in w]
         for s in SCALES:
-            accs[s].add(per_image_metrics(preds[s], gt, valid), groups)
+            accs[s].add(metrics[s], groups)
 
     result: dict[str, Any] = {
         "checkpoint": str(checkpoint), "data": str(data_root), "split": split,

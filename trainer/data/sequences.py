@@ -16,8 +16,8 @@ Two sources:
 
 Images are optionally resized to ``image_size = (H, W)``; K then follows the pixel-centre rule
 (:func:`stillbox_gen.geometry.scale_intrinsics`). Samples are :class:`SequenceSample` named
-tuples, batched by torch's default collate and moved with :func:`trainer.data.batch_to`; the
-numpy -> torch layout change goes through :func:`trainer.data.hwc_to_chw` (the one place).
+tuples, batched by torch's default collate and moved with :func:`trainer.data.pairs.batch_to`; the
+numpy -> torch layout change goes through :func:`trainer.data.pairs.hwc_to_chw` (the one place).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from stillbox_gen import index
 from stillbox_gen.geometry import invert_transform, matrix_from_quat, scale_intrinsics
 from stillbox_gen.safepath import is_inside, resolve_inside
 
-from .data import hwc_to_chw
+from .pairs import hwc_to_chw
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png")
 
@@ -43,7 +43,7 @@ class SequenceSample(NamedTuple):
     """One window (batched by the default collate: every field gains a leading ``B``).
 
     imgs: ``(N, 3, H, W) uint8`` RGB frames in temporal order (convert on the device with
-        :func:`trainer.data.images_to_float`).
+        :func:`trainer.data.pairs.images_to_float`).
     K: ``(3, 3) float32`` intrinsics of the (resized, flipped) images.
     poses: ``(N, 4, 4) float32`` ``T_w_i`` with w = the window's FIRST frame, so that
         ``T_i_j = inv(poses[i]) @ poses[j]``; rotation = identity where unknown, translation NaN
@@ -100,7 +100,7 @@ def _windows(length: int, n: int, gap: int) -> list[int]:
 
 class _Windows(Dataset):
     """Shared sampling: item ``index`` (``% len`` picks the window, as with
-    :class:`trainer.data.StepSampler`) draws target, reference and flip from
+    :class:`trainer.data.pairs.StepSampler`) draws target, reference and flip from
     ``numpy.random.default_rng([seed, index])`` when ``train`` (else tgt = N // 2, ref = 0)."""
 
     def __init__(self, seq_length: int, gap: int, train: bool, seed: int, flips: bool,

@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from .config import LOSS_WEIGHTS_2017
-
+#: Multi-scale L1 weights of the 2017 recipe, finest (1/4) to coarsest (1/64).
+LOSS_WEIGHTS_2017 = (0.32, 0.08, 0.02, 0.01, 0.005)
 LOG_EPS = 1e-4  # metres: floor under predictions before the log (keeps it finite)
 
 

@@ -1,5 +1,6 @@
 """Train on scenes rendered on the fly: ``--data stream:PRESET[:key=value,...]`` or
-``--data stream:CONFIG.json`` -> torch datasets for the supervised and unsupervised methods.
+``--data stream:CONFIG.json`` -> torch datasets for any method (its ``stream_datasets`` hook
+builds them with :func:`open_stream` and a chunk transform of this module).
 
 The spec names a generator preset (:mod:`stillbox_gen.presets`) and optional overrides:
 
@@ -18,16 +19,17 @@ saves (``data.root``), so a resumed or repeated run renders the same scenes.
 
 Scenes ``0 .. val_scenes-1`` are the validation set (rendered once, in a short-lived worker
 process); training streams scenes ``val_scenes, val_scenes + 1, ...`` (never a validation
-scene). Samples are made by the trainer's own datasets (:class:`trainer.data.TrainPairs`,
-:class:`trainer.data.EvalPairs`, the unsupervised windows), so they equal the on-disk samples of
-the same scenes.
+scene). Samples are made by the trainer's own datasets
+(:class:`trainer.data.pairs.TrainPairs`, :class:`trainer.data.pairs.EvalPairs`, the
+unsupervised windows), so they equal the on-disk samples of the same scenes.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, fields, replace
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +37,12 @@ from torch.utils.data import IterableDataset
 
 from stillbox_gen.config import GeneratorConfig
 from stillbox_gen.presets import preset_config
-from stillbox_gen.stream import SceneStream, render_scenes, worker_context
+from stillbox_gen.stream import worker_context
 
-from .config import ConfigError
-from .data import EvalPairs, TrainPairs, train_loader
+from ..errors import ConfigError
+from .pairs import TrainPairs, train_loader
 from .sequences import StillboxSequences
+from .stream import SceneStream, render_scenes
 
 PREFIX = "stream:"
 
@@ -146,7 +149,7 @@ def _shuffled(ds, seed: int, key: int, count: int):
 
 @dataclass(frozen=True)
 class PairChunk:
-    """Supervised samples of a chunk: :class:`trainer.data.TrainPairs` over its sequences
+    """Supervised samples of a chunk: :class:`trainer.data.pairs.TrainPairs` over its sequences
     (seed derived from ``(seed, chunk)``), ``samples_per_scene`` per scene (0 = its length)."""
 
     frame_shift: int
@@ -167,7 +170,7 @@ class PairChunk:
 
 
 def sequence_windows(sequences, seq_length: int = 3, gap: int = 1, **kw) -> StillboxSequences:
-    """:class:`trainer.sequences.StillboxSequences` windows over given sequences (in memory
+    """:class:`trainer.data.sequences.StillboxSequences` windows over given sequences (in memory
     or on disk): same windows, sampling and samples as over a resolution root."""
     return StillboxSequences.from_sequences(sequences, seq_length, gap, **kw)
 
@@ -197,50 +200,34 @@ class WindowChunk:
 # ----------------------------------------------------------------------------- datasets
 
 
-def stream_datasets(spec: StreamSpec, cfg) -> tuple[SceneStream, object]:
-    """``(train IterableDataset, validation Dataset)`` of run config ``cfg`` on ``spec``."""
-    d, o, seed = cfg.data, cfg.options, cfg.train.seed
-    if cfg.method == "supervised":
-        make = PairChunk(d.frame_shift, d.max_depth, d.nominal_displacement, seed,
-                         getattr(o, "swap", True), getattr(o, "flips", True),
-                         spec.samples_per_scene)
-    elif cfg.method == "unsupervised":
-        make = WindowChunk(o.seq_length, o.frame_gap, seed, o.flips, o.image_size,
-                           spec.samples_per_scene)
-    else:
-        raise ConfigError(f"method {cfg.method!r} cannot train from a stream "
-                          "(supervised and unsupervised can)")
+def open_stream(spec: StreamSpec, make: Callable, make_val: Callable,
+                in_subprocess: bool = True) -> tuple[SceneStream, object]:
+    """``(train IterableDataset, validation Dataset)`` on ``spec``: training scenes
+    ``spec.val_scenes, ...`` streamed through the chunk transform ``make`` (e.g.
+    :class:`PairChunk`, :class:`WindowChunk`), and ``make_val(sequences)`` of the validation
+    scenes ``0 .. val_scenes-1``, rendered now (in a short-lived worker process with
+    ``in_subprocess``, so that this process holds no GL context when it forks loaders)."""
     train = SceneStream(spec.generator, spec.resolution, first_scene=spec.val_scenes,
                         num_scenes=spec.scenes or None, chunk_scenes=spec.chunk_scenes,
                         transform=make, renderer=spec.renderer, codec=spec.codec,
                         repeat=True)
     val_seqs = render_scenes(spec.generator, range(spec.val_scenes), spec.resolution,
                              renderer=spec.renderer, codec=spec.codec,
-                             in_subprocess=d.workers > 0)
-    if cfg.method == "supervised":
-        val = EvalPairs(val_seqs, d.frame_shift, d.max_depth, d.nominal_displacement,
-                        max_pairs=d.val_max_pairs)
-    else:
-        val = sequence_windows(val_seqs, o.seq_length, o.frame_gap, with_depth=True,
-                               image_size=o.image_size)
-    return train, val
+                             in_subprocess=in_subprocess)
+    return train, make_val(val_seqs)
 
 
 def train_datasets(method, cfg):
-    """What ``fit`` calls instead of ``method.train_datasets(cfg)``: streams for a
-    ``stream:`` data root, the method's own datasets otherwise."""
+    """What ``fit`` trains and validates on: ``method.stream_datasets`` for a ``stream:``
+    data root, ``method.train_datasets`` for a folder."""
     if is_stream(cfg.data.root):
-        if cfg.method == "unsupervised" and cfg.options is None:
-            from .unsupervised import UnsupervisedOptions
-
-            cfg = replace(cfg, options=UnsupervisedOptions())
-        return stream_datasets(parse_stream_spec(cfg.data.root), cfg)
+        return method.stream_datasets(cfg, parse_stream_spec(cfg.data.root))
     return method.train_datasets(cfg)
 
 
 def make_train_loader(ds, batch_size: int, workers: int, seed: int, rank: int = 0,
                       world: int = 1, start_step: int = 0, pin_memory: bool = False):
-    """:func:`trainer.data.train_loader` for map-style datasets; for a stream, a DataLoader
+    """:func:`trainer.data.pairs.train_loader` for map-style datasets; for a stream, a DataLoader
     without sampler (the stream partitions itself across ranks and workers) that resumes
     after ``start_step`` batches."""
     if not isinstance(ds, IterableDataset):

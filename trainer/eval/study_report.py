@@ -1,4 +1,4 @@
-"""Outputs of a rotation study (:mod:`trainer.study`): CSV, JSON, plot and Markdown report.
+"""Outputs of a rotation study (:mod:`trainer.eval.study`): CSV, JSON, plot and Markdown report.
 
 Rows are flat dicts, one per (checkpoint, stabilisation, level, scale), with every metric of
 :data:`trainer.metrics.METRIC_NAMES`. The plot uses matplotlib's object API on an Agg canvas
@@ -12,8 +12,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from ..metrics import METRIC_LABELS, METRIC_NAMES
 from .evaluate import write_json
-from .metrics import METRIC_LABELS, METRIC_NAMES
 
 CSV_COLUMNS = ("checkpoint", "method", "train_level", "stabilization", "level", "level_deg_s",
                "scale", "pairs", "pair_gap", "images", "skipped_images", *METRIC_NAMES,

@@ -1,0 +1,116 @@
+"""``stillbox-train fit``'s command line -> a validated :class:`trainer.config.RunConfig`.
+
+Flags are derived from the config dataclasses and from the chosen method's options class
+(:func:`stillbox_gen.dataclass_io.add_flags`: ``--field-name``; ``fit --method unsupervised
+--help`` lists that method's flags). Where the settings start from, before the flags given:
+
+- ``--resume``: ``RUN/config.json`` (the run in ``--out`` continues);
+- ``--config FILE``: a run config (a run's ``config.json``, or any RunConfig JSON): a new run
+  with the same settings, so ``fit --config A/config.json --out B`` repeats run A and
+  ``B/config.json`` equals ``A/config.json``;
+- otherwise the defaults of ``--method`` (``supervised``).
+
+Used by ``fit`` (:mod:`trainer.cli`) and by the study's ``--train`` (:mod:`trainer.eval.study`).
+Bad input is one line (UsageError, ConfigError, DatasetError), before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from stillbox_gen.boundary import OneLineParser, UsageError
+from stillbox_gen.dataclass_io import add_flags, flag_values
+
+from .checkpoint import load_checkpoint
+from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
+from .data.pairs import load_sequences
+from .data.streaming import resolve_data_arg
+from .methods import METHODS, options_class
+
+PROG = "stillbox-train"
+SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
+
+
+def fit_parser(method: str) -> argparse.ArgumentParser:
+    """The parser of ``fit`` with the flags of every config section and of ``method``."""
+    p = OneLineParser(prog=f"{PROG} fit", help_hint=True,
+                      description="Train DepthNet (supervised) or another method.")
+    p.add_argument("--out", required=True, help="run folder (config.json, last.pt, best.pt, ...)")
+    p.add_argument("--method", default="supervised", choices=sorted(METHODS))
+    p.add_argument("--resume", action="store_true",
+                   help="continue RUN/last.pt with RUN/config.json (+ flags given here)")
+    p.add_argument("--config", metavar="RUN_CONFIG",
+                   help="start from a run's saved config.json (flags given here override): "
+                   "fit --config A/config.json --out B repeats run A")
+    p.add_argument("--init", help="checkpoint whose weights initialise the models "
+                   "(progressive resolution: fine-tune a 64 px run at 128 px)")
+    for title, cls in SECTIONS.items():
+        add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
+    add_flags(p, options_class(method), "options")
+    return p
+
+
+def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
+    """``(config, run folder, resume)`` of a ``fit`` command line (see the module docstring)."""
+    pre = OneLineParser(add_help=False, help_hint=True, prog=f"{PROG} fit")
+    pre.add_argument("--method", default=None)
+    pre.add_argument("--config", default=None)
+    known, _ = pre.parse_known_args(argv)
+    run_dir = None
+    for i, a in enumerate(argv):  # --out is needed to find a run to resume, before parsing
+        if a == "--out" and i + 1 < len(argv):
+            run_dir = Path(argv[i + 1])
+        elif a.startswith("--out="):
+            run_dir = Path(a.split("=", 1)[1])
+    saved = run_dir / "config.json" if run_dir else None
+    resume = "--resume" in argv and saved is not None and saved.is_file()
+    if "--resume" in argv and saved is not None and not resume:
+        raise UsageError(f"--resume: {run_dir} holds no run (no config.json); drop --resume "
+                         "to start one")
+    if resume and known.config:
+        raise UsageError("--config starts a new run from a saved config; --resume continues "
+                         f"{run_dir} with its own config.json: give one of them")
+    source = saved if resume else (Path(known.config) if known.config else None)
+    if source is not None:
+        base = RunConfig.from_dict(read_run_config(source))
+        if known.method and known.method != base.method:
+            what = f"{run_dir} is a {base.method} run" if resume else \
+                f"{source} is a {base.method} config"
+            raise UsageError(f"--method {known.method} but {what}")
+    else:
+        base = RunConfig(method=known.method or "supervised")
+    args = fit_parser(base.method).parse_args(argv)
+    cfg = base
+    for title, cls in SECTIONS.items():
+        cfg = cfg.replace(**{title: dataclasses.replace(getattr(cfg, title),
+                                                        **flag_values(args, cls, title))})
+    cfg = cfg.replace(options=dataclasses.replace(
+        cfg.options, **flag_values(args, type(cfg.options), "options")))
+    if args.init:
+        load_checkpoint(args.init)  # fail now (one line) rather than after setup
+        cfg = cfg.replace(init=str(args.init))
+    cfg.validate()
+    run = Path(args.out)
+    if not resume and (run / "last.pt").exists():
+        raise UsageError(f"{run} already holds a run: pass --resume or choose another --out")
+    if not cfg.data.root:
+        raise UsageError("--data RES_ROOT is required")
+    if resolve_data_arg(cfg.data.root) is None:  # a stream:PRESET spec is checked by parsing
+        for split in {cfg.data.train_split, cfg.data.val_split}:
+            load_sequences(cfg.data.root, split)  # DatasetError (one line) if missing / empty
+    return cfg, run, resume
+
+
+def read_run_config(path: Path) -> dict:
+    """The JSON object of a saved run config (ConfigError, one line, otherwise)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as e:
+        why = (str(e).splitlines() or [type(e).__name__])[0]
+        raise ConfigError(f"cannot read the run config {path}: {why}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"the run config {path} must hold a JSON object")
+    return data

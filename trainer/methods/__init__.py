@@ -1,0 +1,150 @@
+"""Training methods: the :class:`Method` protocol, the registry, and what evaluation gets from
+a checkpoint of any method (:class:`EvalModels`).
+
+This module is the only place that knows which methods exist: the loop, ``fit``'s flags, the
+data, ``eval``, the study and the checkpoints all go through :func:`get_method`. Adding a
+method is one module implementing :class:`Method` plus one line in :data:`METHODS`
+(docs/dev/adding-a-method.md). Entries are imported lazily, so a method whose module is
+missing only fails when chosen, and nothing here imports a method (nor the config: this
+module sits below :mod:`trainer.config`, which asks it for a method's options class).
+
+A method is an object with::
+
+    name: str                      # registry key, saved in configs and checkpoints
+    options_class: type            # frozen dataclass of the method's own settings; every field
+                                   # becomes a `fit` flag (--field-name), with metadata "help"
+                                   # and "choices" (stillbox_gen.dataclass_io.option). Optional
+                                   # `validate()`; optional LEGACY_VALUES (trainer.config).
+    best_metric: str               # validation key, lower is better, decides RUN/best.pt
+
+    build_models(cfg) -> dict[str, nn.Module]
+        Fresh models on CPU. MUST contain "depthnet" (a trainer.models.DepthNet): that is what
+        `stillbox-train eval` / `infer` load from a checkpoint of any method.
+    train_datasets(cfg) -> (train_ds, val_ds)            # cfg.data.root: a folder on disk
+    stream_datasets(cfg, spec) -> (train_ds, val_ds)     # cfg.data.root: "stream:..." (spec:
+                                                         # trainer.data.streaming.StreamSpec)
+        torch Datasets. A map-style train_ds is drawn with indices from
+        trainer.data.pairs.StepSampler (index % len(ds) = item; the whole index seeds the
+        augmentation: use numpy.random.default_rng([cfg.train.seed, index])); a stream is an
+        IterableDataset (trainer.data.streaming.open_stream). Samples must be
+        default-collatable (tensors, NamedTuples, dicts); val_ds is iterated in order.
+    training_step(models, batch, cfg) -> (loss: Tensor scalar, logs: dict[str, Tensor | float])
+        `batch` is on the device (uint8 images stay uint8: convert with
+        trainer.data.pairs.images_to_float). `models` may be DDP-wrapped: call them, don't
+        reach into them. Runs under bf16 autocast when cfg.train.bf16. Logs are scalars,
+        converted to floats only when logged (keep them as tensors: no GPU sync per step).
+    validation_step(models, batch, cfg) -> dict[str, Tensor (B,)]
+        Per-sample values (NaN = not defined for that sample); the loop averages them over the
+        validation set (nanmean) and logs them as "val/<key>". Called under torch.no_grad with
+        every model in eval() mode and unwrapped. Depth metrics: trainer.metrics.scaled_metrics.
+    visualize(models, batch, cfg) -> dict[str, np.ndarray (H, W, 3) uint8]
+        TensorBoard images for the first sample of a validation batch ({} for none).
+    eval_models(state, cfg, device, frame_shift=None, posenet=False) -> EvalModels
+        A checkpoint (trainer.checkpoint.load_checkpoint's dict, its RunConfig) ready for
+        evaluation on ``device`` (see :class:`EvalModels`); with ``posenet``, also the
+        checkpoint's pose network when it has one.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:  # annotations only: importing these here would make circles
+    import numpy as np
+    import torch
+    import torch.nn as nn
+
+    from ..config import RunConfig
+
+METHODS: dict[str, str] = {
+    "supervised": "trainer.methods.supervised:SupervisedMethod",
+    "unsupervised": "trainer.methods.unsupervised:UnsupervisedMethod",
+}
+
+
+class PosePrediction(NamedTuple):
+    """What a pose network gives evaluation for a batch of windows (``SequenceBatch``).
+
+    depth: ``(B, H, W) float32`` DepthNet's output at image size, nominal-displacement metres,
+        for the pair (reference stabilised by the pose net's or the GT rotation, target).
+    T_pred: ``(B, N, 4, 4) float32`` the pose net's ``T_i_t`` (target-frame points into frame
+        i; translation scale unknown).
+    others: ``(B, N-1) int64`` window positions ``i != t``.
+    """
+
+    depth: torch.Tensor
+    T_pred: torch.Tensor
+    others: torch.Tensor
+
+
+@dataclass
+class EvalModels:
+    """A checkpoint of any method, ready for evaluation (models in eval mode on the device).
+
+    depthnet: the DepthNet (every method has one); ``stabilize``: whether it was trained on
+    pairs whose first frame is warped by the (GT) rotation, i.e. what ``eval --stabilize
+    auto`` uses. Evaluation windows (the study, the PoseNet evaluation): ``frames`` frames
+    ``gap`` apart, target = the middle frame, resized to ``image_size`` ``(H, W)`` (None = as
+    stored). ``pose(batch, ref (B,) int64, gt_stabilize) -> PosePrediction``: present when a
+    pose network was asked for and the checkpoint has one; ``pose_rotation``: whether that
+    network predicts rotation (so its rotation can stabilise)."""
+
+    cfg: RunConfig
+    depthnet: nn.Module
+    stabilize: bool
+    frames: int
+    gap: int
+    image_size: tuple[int, int] | None = None
+    pose: Callable[..., PosePrediction] | None = None
+    pose_rotation: bool = False
+
+
+class Method(Protocol):
+    name: str
+    options_class: type
+    best_metric: str
+
+    def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]: ...
+
+    def train_datasets(self, cfg: RunConfig) -> tuple[Any, Any]: ...
+
+    def stream_datasets(self, cfg: RunConfig, spec: Any) -> tuple[Any, Any]: ...
+
+    def training_step(self, models: dict[str, nn.Module], batch: Any,
+                      cfg: RunConfig) -> tuple[torch.Tensor, dict[str, Any]]: ...
+
+    def validation_step(self, models: dict[str, nn.Module], batch: Any,
+                        cfg: RunConfig) -> dict[str, torch.Tensor]: ...
+
+    def visualize(self, models: dict[str, nn.Module], batch: Any,
+                  cfg: RunConfig) -> dict[str, np.ndarray]: ...
+
+    def eval_models(self, state: dict[str, Any], cfg: RunConfig, device: torch.device,
+                    frame_shift: int | None = None, posenet: bool = False) -> EvalModels: ...
+
+
+def method_class(name: str) -> type:
+    """The class registered as ``name`` (ConfigError with one line if unknown or if its
+    module cannot be imported)."""
+    if name not in METHODS:
+        raise ConfigError(f"unknown method {name!r}: choose from {', '.join(METHODS)}")
+    mod_name, _, cls_name = METHODS[name].partition(":")
+    try:
+        return getattr(importlib.import_module(mod_name), cls_name)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"method {name!r} is not available ({type(e).__name__}: {e})") from None
+
+
+def get_method(name: str) -> Method:
+    """A fresh instance of the registered method ``name`` (see :func:`method_class`)."""
+    return method_class(name)()
+
+
+def options_class(name: str) -> type:
+    """The options dataclass of method ``name`` (see :func:`method_class`)."""
+    return method_class(name).options_class
