@@ -215,3 +215,30 @@ def test_best_pt_is_weights_only_and_export_weights(tiny_run, tmp_path, capsys):
     assert main(["fit", "--out", str(run), "--resume", "--max-steps", "5"]) == 2
     assert "holds weights only" in capsys.readouterr().err
     assert main(["export-weights", str(out), str(out)]) == 2  # would overwrite its input
+
+
+def test_fit_config_repeats_a_run(tiny_run, tmp_path, capsys):
+    """``fit --config RUN/config.json``: a new run with the run's settings (its config.json is
+    the same file and, seeded and single-threaded, it trains the same weights); flags given
+    override; a different --method, or --resume beside it, is refused in one line."""
+    saved = tiny_run / "config.json"
+    again = tmp_path / "again"
+    assert main(["fit", "--config", str(saved), "--out", str(again)]) == 0
+    assert (again / "config.json").read_bytes() == saved.read_bytes()
+    a, b = (load_checkpoint(r / "last.pt")["models"]["depthnet"] for r in (tiny_run, again))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    more = tmp_path / "more"
+    assert main(["fit", "--config", str(saved), "--out", str(more), "--max-steps", "1",
+                 "--no-flips"]) == 0
+    got, want = (json.loads((r / "config.json").read_text()) for r in (more, tiny_run))
+    want["train"]["max_steps"], want["options"]["flips"] = 1, False
+    assert got == want
+    capsys.readouterr()
+    assert main(["fit", "--config", str(saved), "--out", str(tmp_path / "x"), "--method",
+                 "unsupervised"]) == 2
+    assert "is a supervised config" in capsys.readouterr().err
+    assert main(["fit", "--config", str(saved), "--out", str(again), "--resume"]) == 2
+    assert "give one of them" in capsys.readouterr().err
+    assert main(["fit", "--config", str(tmp_path / "none.json"), "--out",
+                 str(tmp_path / "y")]) == 2
+    assert "cannot read the run config" in capsys.readouterr().err

@@ -123,7 +123,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"{path} is not a stillbox or DepthNet checkpoint")
     sd = clean_state_dict(sd)
     bn = any("running_mean" in k for k in sd)
-    config = {"method": "supervised", "model": {"batch_norm": bn}}
+    config = {"method": "supervised", "model": {"batch_norm": bn}}  # the 2017 method's net
     return {"format": 0, "method": "supervised", "config": config, "step": 0,
             "best": float("inf"), "models": {"depthnet": sd}, "optimizer": None,
             "scheduler": None, "extra": {}}

@@ -30,7 +30,7 @@ from stillbox_gen.coerce import short
 from stillbox_gen.dataclass_io import check_types, from_dict, option, to_dict
 
 from .errors import ConfigError
-from .methods import options_class
+from .methods import DEFAULT_METHOD, options_class
 
 __all__ = ["NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig", "OptimConfig",
            "RunConfig", "TrainConfig"]
@@ -115,7 +115,7 @@ class RunConfig:
     """Everything a run needs. ``options``: the method's own frozen dataclass (None on
     construction = its defaults; see the module docstring)."""
 
-    method: str = "supervised"
+    method: str = DEFAULT_METHOD
     data: DataConfig = field(default_factory=DataConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -147,7 +147,7 @@ class RunConfig:
     def from_dict(data: dict[str, Any]) -> RunConfig:
         if not isinstance(data, dict):
             raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
-        method = data.get("method", "supervised")
+        method = data.get("method", DEFAULT_METHOD)
         if not isinstance(method, str) or not isinstance(data.get("init"), (str, type(None))):
             raise ConfigError("run config: method and init must be strings")
         opts_cls = options_class(method)

@@ -8,7 +8,7 @@ Flags are derived from the config dataclasses and from the chosen method's optio
 - ``--config FILE``: a run config (a run's ``config.json``, or any RunConfig JSON): a new run
   with the same settings, so ``fit --config A/config.json --out B`` repeats run A and
   ``B/config.json`` equals ``A/config.json``;
-- otherwise the defaults of ``--method`` (``supervised``).
+- otherwise the defaults of ``--method`` (:data:`trainer.methods.DEFAULT_METHOD`).
 
 Used by ``fit`` (:mod:`trainer.cli`) and by the study's ``--train`` (:mod:`trainer.eval.study`).
 Bad input is one line (UsageError, ConfigError, DatasetError), before anything is written.
@@ -28,7 +28,7 @@ from .checkpoint import load_checkpoint
 from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
 from .data.pairs import load_sequences
 from .data.streaming import resolve_data_arg
-from .methods import METHODS, options_class
+from .methods import DEFAULT_METHOD, METHODS, options_class
 
 PROG = "stillbox-train"
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
@@ -39,7 +39,7 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
     p = OneLineParser(prog=f"{PROG} fit", help_hint=True,
                       description="Train DepthNet (supervised) or another method.")
     p.add_argument("--out", required=True, help="run folder (config.json, last.pt, best.pt, ...)")
-    p.add_argument("--method", default="supervised", choices=sorted(METHODS))
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(METHODS))
     p.add_argument("--resume", action="store_true",
                    help="continue RUN/last.pt with RUN/config.json (+ flags given here)")
     p.add_argument("--config", metavar="RUN_CONFIG",
@@ -81,7 +81,7 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                 f"{source} is a {base.method} config"
             raise UsageError(f"--method {known.method} but {what}")
     else:
-        base = RunConfig(method=known.method or "supervised")
+        base = RunConfig(method=known.method or DEFAULT_METHOD)
     args = fit_parser(base.method).parse_args(argv)
     cfg = base
     for title, cls in SECTIONS.items():

@@ -55,7 +55,7 @@ from ..device import resolve_device
 from ..errors import ConfigError
 from ..fit_args import build_fit_config
 from ..geometry import gt_relative_poses
-from ..methods import METHODS, EvalModels
+from ..methods import DEFAULT_METHOD, METHODS, EvalModels
 from ..metrics import SCALES, MetricAccumulator, scaled_metrics, window_pose_errors
 from .evaluate import load_for_eval
 
@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--renderer", default="pyrender", choices=("pyrender", "fake"),
                    help=argparse.SUPPRESS)
     p.add_argument("--train", action="store_true", help="also train one model per level")
-    p.add_argument("--train-method", default="supervised", choices=sorted(METHODS))
+    p.add_argument("--train-method", default=DEFAULT_METHOD, choices=sorted(METHODS))
     p.add_argument("--train-scenes", type=int, default=100, help="training scenes per level")
     p.add_argument("--train-seed", type=int, default=0, help="training-set seed (!= --seed)")
     p.add_argument("--max-steps", type=int, default=200, help="optimiser steps per trained model")

@@ -65,6 +65,8 @@ METHODS: dict[str, str] = {
     "supervised": "trainer.methods.supervised:SupervisedMethod",
     "unsupervised": "trainer.methods.unsupervised:UnsupervisedMethod",
 }
+#: what a run config without a ``method`` key, and ``fit`` without ``--method``, train
+DEFAULT_METHOD = "supervised"
 
 
 class PosePrediction(NamedTuple):
