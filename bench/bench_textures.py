@@ -5,7 +5,7 @@
 Textures are made on first use in every worker (``TextureBank``), so their cost is start-up
 cost. Prints one row per kind: the best and the median of ``--repeats`` fresh seeds, and
 whether the best meets the target. The timing lives here, not in the unit tests (a timed
-unit test fails whenever the machine is busy); tests/test_textures.py checks correctness.
+unit test fails whenever the machine is busy); tests/gen/test_textures.py checks correctness.
 """
 
 from __future__ import annotations

@@ -89,7 +89,7 @@ def pyrender_intrinsics(K: np.ndarray) -> tuple[float, float, float, float]:
     the same for rows after its bottom-up -> top-down flip); pixel ``i`` spans
     ``u_edge in [i, i+1]`` so its centre is ``u_edge = i + 0.5``. Requiring ``i = fx X/Z + cx``
     at the centre gives ``cx_pr = cx + 0.5`` (and ``cy_pr = cy + 0.5``; checked on screen by
-    tests/test_depth_raycast.py against a ray caster)."""
+    tests/gen/test_depth_raycast.py against a ray caster)."""
     K = np.asarray(K, dtype=np.float64)
     if abs(K[0, 1]) > 1e-12 or np.any(K[2] != (0.0, 0.0, 1.0)):
         raise ValueError(f"K must be [[fx,0,cx],[0,fy,cy],[0,0,1]], got {K.tolist()}")
@@ -98,7 +98,7 @@ def pyrender_intrinsics(K: np.ndarray) -> tuple[float, float, float, float]:
 
 def gl_projection(fx, fy, cx, cy, width, height, z_near, z_far) -> np.ndarray:
     """OpenGL projection ``(4, 4)`` of pyrender's ``IntrinsicsCamera.get_projection_matrix``
-    (same formula without the object; tests/test_render.py checks they agree). Arguments in
+    (same formula without the object; tests/gen/test_render.py checks they agree). Arguments in
     pyrender's convention (see :func:`pyrender_intrinsics`), clip planes in metres."""
     P = np.zeros((4, 4))
     P[0, 0] = 2.0 * fx / width
@@ -264,7 +264,7 @@ class PyrenderRenderer:
     device_index: EGL device (GPU) to use; None = env ``EGL_DEVICE_ID`` or 0.
     cull_back_faces: skip back faces (~1.5x faster on llvmpipe). Relies on the MeshData
     contract: faces counter-clockwise seen from the front (outside; walls: inside the box),
-    checked on sampled scenes by tests/test_depth_raycast.py.
+    checked on sampled scenes by tests/gen/test_depth_raycast.py.
 
     The GL context is created lazily on the first render. One scene's GPU buffers are cached
     on the identity of the ``meshes`` dict (and of its values) and freed when another arrives.

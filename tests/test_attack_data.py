@@ -14,7 +14,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from attack_fixtures import ESCAPES, make_bed, one_line, run, snapshot
+from fixtures import ESCAPES, make_bed, one_line, run, snapshot
 
 from stillbox_gen.cli import main as gen
 from stillbox_gen.index import DatasetError, open_resolution_root
@@ -205,7 +205,7 @@ def test_export_hard_links_across_filesystems_and_stale_stages(tmp_path, capsys,
     import errno
     import os
 
-    from attack_fixtures import dead_pid
+    from fixtures import dead_pid
 
     bed = make_bed(tmp_path)
     dst = tmp_path / "exp"

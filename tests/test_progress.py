@@ -10,8 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-from trainer_fixtures import fake_root  # noqa: F401
-
 from stillbox_gen.progress import ProgressLines, bar, format_duration
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,7 +90,7 @@ def test_generate_redirected_prints_progress_lines(tmp_path):
     assert not [x for x in log.read_text().splitlines() if x.startswith("generate: ")]
 
 
-def test_fit_redirected_prints_progress_tensorboard_and_curves(fake_root, tmp_path):  # noqa: F811
+def test_fit_redirected_prints_progress_tensorboard_and_curves(fake_root, tmp_path):
     run = tmp_path / "run"
     log = tmp_path / "log.txt"
     with open(log, "w") as f:
@@ -130,11 +128,11 @@ def test_fit_redirected_prints_progress_tensorboard_and_curves(fake_root, tmp_pa
     assert '"max_steps": 4' in config_text
 
 
-def test_eval_infer_verify_export_show_bars_on_a_terminal(fake_root, tmp_path,  # noqa: F811
+def test_eval_infer_verify_export_show_bars_on_a_terminal(fake_root, tmp_path,
                                                          monkeypatch):
     import numpy as np
     import torch
-    from conftest import generate
+    from fixtures import generate
     from PIL import Image
 
     from stillbox_gen.cli import main as gen

@@ -12,7 +12,7 @@ import math
 import os
 
 import pytest
-from attack_fixtures import make_bed
+from fixtures import make_bed
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

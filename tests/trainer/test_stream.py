@@ -10,7 +10,7 @@ import json
 import numpy as np
 import pytest
 import torch
-from conftest import generate
+from fixtures import generate
 from torch.utils.data import DataLoader
 
 from stillbox_gen.config import GeneratorConfig

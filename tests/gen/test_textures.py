@@ -19,7 +19,7 @@ from stillbox_gen.textures import (
     procedural_texture,
 )
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def digest(a: np.ndarray) -> str:

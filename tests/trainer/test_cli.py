@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
-from trainer_fixtures import fake_root  # noqa: F401
 
 from trainer.cli import main
 from trainer.models import DepthNet
@@ -56,13 +55,13 @@ def _check(capsys, rc, expected, out: Path):
 
 
 @pytest.mark.parametrize("args,expected", FIT, ids=[" ".join(a) for a, _ in FIT])
-def test_fit_bad_input(fake_root, tmp_path, capsys, args, expected):  # noqa: F811
+def test_fit_bad_input(fake_root, tmp_path, capsys, args, expected):
     out = tmp_path / "run"
     args = [a.replace("{root}", str(fake_root)) for a in args]
     _check(capsys, main(["fit", "--out", str(out), *args]), expected, out)
 
 
-def test_eval_bad_input(fake_root, ckpt, tmp_path, capsys):  # noqa: F811
+def test_eval_bad_input(fake_root, ckpt, tmp_path, capsys):
     out = tmp_path / "e.json"
     base = ["eval", "--data", str(fake_root), "--json", str(out)]
     _check(capsys, main([*base, "--checkpoint", str(tmp_path / "no.pt")]), "not found", out)
@@ -103,7 +102,7 @@ def test_unknown_command(capsys):
 
 
 def test_module_entry_point_help():
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     res = subprocess.run([sys.executable, "-m", "trainer", "fit", "--help"], capture_output=True,
                          text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from trainer_fixtures import fake_root  # noqa: F401
 
 from trainer.checkpoint import config_from_checkpoint, load_checkpoint, load_models, save_checkpoint
 from trainer.methods import get_method
@@ -56,7 +55,7 @@ def _old_checkpoint(path: Path, method: str, root: Path, options="as saved") -> 
 
 
 @pytest.mark.parametrize("method", ["supervised", "unsupervised"])
-def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, method):  # noqa: F811
+def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, method):
     saved = _old_checkpoint(tmp_path / "old.pt", method, fake_root)
     state = load_checkpoint(tmp_path / "old.pt")
     cfg = config_from_checkpoint(state)
@@ -69,7 +68,7 @@ def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, meth
             assert torch.equal(v, saved["models"][name][k].to(v.dtype)), (name, k)
 
 
-def test_a_v1_checkpoint_evaluates(tmp_path, fake_root):  # noqa: F811
+def test_a_v1_checkpoint_evaluates(tmp_path, fake_root):
     from trainer.eval.evaluate import evaluate
 
     _old_checkpoint(tmp_path / "old.pt", "supervised", fake_root)
@@ -79,14 +78,14 @@ def test_a_v1_checkpoint_evaluates(tmp_path, fake_root):  # noqa: F811
 
 
 @pytest.mark.parametrize("method", ["supervised", "unsupervised"])
-def test_v1_checkpoints_without_options_get_the_method_defaults(tmp_path, fake_root, method):  # noqa: F811
+def test_v1_checkpoints_without_options_get_the_method_defaults(tmp_path, fake_root, method):
     _old_checkpoint(tmp_path / "old.pt", method, fake_root, options=None)
     cfg = config_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))
     assert cfg.options == get_method(method).options_class()
 
 
 @pytest.mark.parametrize("method", ["supervised", "unsupervised"])
-def test_checkpoints_saved_now_keep_the_v1_layout(tmp_path, fake_root, method):  # noqa: F811
+def test_checkpoints_saved_now_keep_the_v1_layout(tmp_path, fake_root, method):
     rec = LAYOUT[method]
     _old_checkpoint(tmp_path / "old.pt", method, fake_root)
     cfg = config_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.cli import main
 from stillbox_gen.geometry import matrix_from_quat

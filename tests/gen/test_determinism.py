@@ -7,7 +7,7 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.index import open_resolution_root
 

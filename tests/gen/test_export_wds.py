@@ -9,7 +9,7 @@ import json
 import tarfile
 
 import numpy as np
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.cli import main
 from stillbox_gen.export_wds import iter_samples

@@ -9,7 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.cli import main
 from stillbox_gen.index import Dataset, DatasetError, open_resolution_root

@@ -8,7 +8,6 @@ import shutil
 import numpy as np
 import pytest
 import torch
-from trainer_fixtures import fake_root  # noqa: F401
 
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main
@@ -69,7 +68,7 @@ def test_run_folder(tiny_run):
     assert {"train/loss", "train/lr", "val/abs_rel", "val/mae"} <= tags
 
 
-def test_resume_continues_exactly(fake_root, tmp_path):  # noqa: F811
+def test_resume_continues_exactly(fake_root, tmp_path):
     common = ["--data", str(fake_root), "--val-every", "100", *FAST]
     assert main(["fit", "--out", str(tmp_path / "a"), "--max-steps", "4", *common]) == 0
     assert main(["fit", "--out", str(tmp_path / "b"), "--max-steps", "2", *common]) == 0
@@ -83,7 +82,7 @@ def test_resume_continues_exactly(fake_root, tmp_path):  # noqa: F811
                                    msg=lambda m, k=k: f"{k}: {m}")
 
 
-def test_init_fine_tunes_from_checkpoint(fake_root, tiny_run, tmp_path):  # noqa: F811
+def test_init_fine_tunes_from_checkpoint(fake_root, tiny_run, tmp_path):
     run = tmp_path / "ft"
     assert main(["fit", "--data", str(fake_root), "--out", str(run), "--init",
                  str(tiny_run / "last.pt"), "--max-steps", "1", "--lr", "1e-12", *FAST]) == 0
@@ -94,7 +93,7 @@ def test_init_fine_tunes_from_checkpoint(fake_root, tiny_run, tmp_path):  # noqa
 
 
 @pytest.mark.parametrize("freeze", [False, True])
-def test_freeze_bn_keeps_running_statistics_when_fine_tuning(fake_root, tiny_run, tmp_path,  # noqa: F811
+def test_freeze_bn_keeps_running_statistics_when_fine_tuning(fake_root, tiny_run, tmp_path,
                                                              freeze):
     run = tmp_path / "ft"
     extra = ["--freeze-bn"] if freeze else []
@@ -146,7 +145,7 @@ def test_infer_writes_metric_depth(tiny_run, tiny_root, tmp_path):
     np.testing.assert_allclose(d2, 2 * d1, rtol=1e-5)  # metric scale follows displacement
 
 
-def test_resume_after_kill(fake_root, tmp_path):  # noqa: F811
+def test_resume_after_kill(fake_root, tmp_path):
     """SIGKILL a training process once it has saved a checkpoint; --resume finishes the run."""
     import os
     import signal
@@ -156,7 +155,7 @@ def test_resume_after_kill(fake_root, tmp_path):  # noqa: F811
     from pathlib import Path
 
     run = tmp_path / "killed"
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     cmd = [sys.executable, "-m", "trainer", "fit", "--data", str(fake_root), "--out", str(run),
            "--max-steps", "400", "--ckpt-every", "1", "--val-every", "1000", *FAST]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)

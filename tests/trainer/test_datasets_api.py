@@ -11,7 +11,7 @@ import torch
 
 import trainer.datasets as D
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def example_lines(text: str) -> list[str]:

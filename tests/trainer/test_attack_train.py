@@ -14,7 +14,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from attack_fixtures import dead_pid, make_bed, nan_depths, one_line, run
+from fixtures import dead_pid, make_bed, nan_depths, one_line, run
 from PIL import Image
 
 from trainer.checkpoint import CheckpointError, load_checkpoint

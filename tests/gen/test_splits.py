@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.cli import main
 from stillbox_gen.config import GeneratorConfig

@@ -17,7 +17,7 @@ from stillbox_gen import render
 from stillbox_gen.render import PyrenderRenderer, RendererUnavailable, select_backend
 from stillbox_gen.render_fake import FakeRenderer, SimpleMesh, pattern_textures, synthetic_meshes
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def quad(corners, uv, normal) -> SimpleMesh:

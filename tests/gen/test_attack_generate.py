@@ -19,11 +19,11 @@ import time
 from pathlib import Path
 
 import pytest
-from attack_fixtures import dead_pid, one_line, run, snapshot
+from fixtures import dead_pid, one_line, run, snapshot
 
 from stillbox_gen.cli import main as gen
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 NO_RAY = importlib.util.find_spec("ray") is None
 SMALL = ["--renderer", "fake", "--quiet", "--scenes", "2", "--frames", "2",
          "--set", "output.split_fractions=1,0,0"]

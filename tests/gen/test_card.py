@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import re
 
-from conftest import generate
+from fixtures import generate
 from test_resume import dataset_digest
 
 from stillbox_gen.cli import main

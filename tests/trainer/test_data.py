@@ -7,7 +7,6 @@ import itertools
 import numpy as np
 import pytest
 import torch
-from trainer_fixtures import fake_root, fake_rot_root  # noqa: F401
 
 from trainer.data.pairs import (
     EvalPairs,
@@ -21,7 +20,7 @@ from trainer.data.pairs import (
 
 
 @pytest.fixture(scope="module")
-def seqs(fake_root):  # noqa: F811
+def seqs(fake_root):
     s = load_sequences(str(fake_root), "train")
     assert [round(q.displacement(0, 1), 6) for q in s[:2]] == [0.1, 0.05]
     return s
@@ -71,7 +70,7 @@ def _reproject(depth, K, T, u, v):
 
 
 @pytest.mark.parametrize("hflip,vflip", [(True, False), (False, True), (True, True)])
-def test_flips_keep_geometry_consistent(fake_rot_root, hflip, vflip):  # noqa: F811
+def test_flips_keep_geometry_consistent(fake_rot_root, hflip, vflip):
     q = load_sequences(str(fake_rot_root), "train")[0]
     assert q.angular_speed > 0
     ds = EvalPairs([q], frame_shift=3)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 # 4 shards of 2 scenes, 3 frames, 64 px; the fake renderer keeps each run ~1 s (rendering is
-# not what is tested here; tests/test_executors.py runs the real one through the pool).
+# not what is tested here; tests/gen/test_executors.py runs the real one through the pool).
 # 8 scenes split by scene 4 / 2 / 2, 2 per shard: 4 shards (train 0000-0001, val 0002, test 0003)
 ARGS = ["--preset", "tiny", "--scenes", "8", "--frames", "3", "--scenes-per-shard", "2", "--quiet",
         "--set", "output.split_fractions=0.5,0.25,0.25"]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from fixtures import write_box_root, write_footage_folder
 
 from stillbox_gen.geometry import scale_intrinsics
 from stillbox_gen.index import DatasetError
-from tests.unsup_fixtures import write_fake_root, write_footage_folder
 from trainer import geometry as G
 from trainer.data.pairs import images_to_float
 from trainer.data.sequences import FolderSequences, StillboxSequences, open_sequences
@@ -18,7 +18,7 @@ from trainer.methods.photometric import photometric_loss
 
 @pytest.fixture(scope="module")
 def fake_root(tmp_path_factory):
-    return write_fake_root(tmp_path_factory.mktemp("seq") / "fake", n_scenes=3, n_frames=5)
+    return write_box_root(tmp_path_factory.mktemp("seq") / "fake", n_scenes=3, n_frames=5)
 
 
 def _warp_error(s, tgt: int, src: int) -> float:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import pytest
-from trainer_fixtures import fake_root  # noqa: F401
 
 from trainer.config import ConfigError, RunConfig
 from trainer.fit_args import build_fit_config
@@ -29,7 +28,7 @@ def test_configs_saved_before_a_field_existed_keep_what_they_ran_with():
     assert RunConfig.from_dict(explicit).options.loss == "log_l1"
 
 
-def test_flags_map_to_fields(fake_root, tmp_path):  # noqa: F811
+def test_flags_map_to_fields(fake_root, tmp_path):
     cfg, run, resume = build_fit_config([
         "--data", str(fake_root), "--out", str(tmp_path / "r"), "--max-steps", "7",
         "--no-flips", "--stabilize", "--betas", "0.8", "0.9", "--optimizer", "sgd", "--bf16",
@@ -41,7 +40,7 @@ def test_flags_map_to_fields(fake_root, tmp_path):  # noqa: F811
     assert run == tmp_path / "r" and resume is False
 
 
-def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):  # noqa: F811
+def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):
     run = tmp_path / "r"
     run.mkdir()
     saved = RunConfig(options=SupervisedOptions(flips=False))

@@ -98,7 +98,7 @@ def test_reprojection_catches_wrong_poses(tmp_path, capsys):
     """Reversed translations in one shard (a sign-convention bug) fail the photometric check;
     the pose checks alone cannot see it (pose 0 is still the identity). The tiny world at
     0.3 m per frame: enough parallax at 64 px for the translation's sign to show."""
-    from conftest import generate
+    from fixtures import generate
 
     from stillbox_gen.verify import verify
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from conftest import generate
+from fixtures import generate
 from PIL import Image
 
 from stillbox_gen.index import open_resolution_root

@@ -9,9 +9,9 @@ import dataclasses
 
 import pytest
 import torch
+from fixtures import write_box_root
 from torch.utils.data import DataLoader
 
-from tests.unsup_fixtures import write_fake_root
 from trainer import geometry as G
 from trainer.config import DataConfig, OptimConfig, RunConfig, TrainConfig
 from trainer.data.pairs import images_to_float
@@ -64,7 +64,7 @@ def test_generated_frames_warp_into_neighbours_with_gt_depth_and_pose(tiny_root)
 
 
 def test_exact_fixture_warps_almost_perfectly(tmp_path):
-    gt, ident, wrong = _gt_warp_errors(write_fake_root(tmp_path / "fake"))
+    gt, ident, wrong = _gt_warp_errors(write_box_root(tmp_path / "fake"))
     assert gt < 0.008 and gt < 0.2 * ident and gt < 0.2 * wrong, (gt, ident, wrong)
 
 
@@ -238,7 +238,8 @@ def test_evaluation_of_an_unsupervised_checkpoint(tiny_root, tmp_path):
 def test_supervised_init_then_fine_tune_on_a_footage_folder(tiny_root, tmp_path):
     """The S -> K recipe: a supervised checkpoint initialises DepthNet, then the method trains
     on a plain footage folder (no depth: validation falls back to the photometric loss)."""
-    from tests.unsup_fixtures import write_fake_root, write_footage_folder
+    from fixtures import write_box_root, write_footage_folder
+
     from trainer.checkpoint import load_checkpoint
     from trainer.loop import fit
 
@@ -249,7 +250,7 @@ def test_supervised_init_then_fine_tune_on_a_footage_folder(tiny_root, tmp_path)
                     train=dataclasses.replace(tr, seed=1)).validate()  # not the ft run's init
     fit(sup, tmp_path / "sup")
     init = load_checkpoint(tmp_path / "sup" / "last.pt")["models"]["depthnet"]
-    footage = write_footage_folder(tmp_path / "footage", write_fake_root(tmp_path / "fake"))
+    footage = write_footage_folder(tmp_path / "footage", write_box_root(tmp_path / "fake"))
     cfg = _cfg(footage).replace(init=str(tmp_path / "sup" / "last.pt"), train=tr,
                                 optim=OptimConfig(lr=1e-6))
     res = fit(cfg, tmp_path / "ft")
@@ -277,10 +278,11 @@ def test_bf16_autocast_keeps_geometry_in_float32(tiny_root):
 
 
 def test_rotation_supervision_on_footage_needs_orientation_files(tmp_path):
-    from tests.unsup_fixtures import write_footage_folder
+    from fixtures import write_footage_folder
+
     from trainer.config import ConfigError
 
-    fake = write_fake_root(tmp_path / "fake", n_scenes=2, n_frames=3)
+    fake = write_box_root(tmp_path / "fake", n_scenes=2, n_frames=3)
     with_imu = write_footage_folder(tmp_path / "imu", fake)
     bare = write_footage_folder(tmp_path / "bare", fake, with_orientation=False)
     m = UnsupervisedMethod()

@@ -7,14 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
-from trainer_fixtures import fake_root  # noqa: F401
-
 from trainer.checkpoint import load_checkpoint
 
 
-def test_two_process_gloo_run(fake_root, tmp_path):  # noqa: F811
+def test_two_process_gloo_run(fake_root, tmp_path):
     run = tmp_path / "ddp"
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]),
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]),
                OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
            "-m", "trainer", "fit", "--data", str(fake_root), "--out", str(run),

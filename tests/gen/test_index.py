@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import generate
+from fixtures import generate
 
 from stillbox_gen.index import Dataset, DatasetError, open_resolution_root
 
