@@ -11,177 +11,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from .boundary import EXIT_FAILED, EXIT_OK, EXIT_USAGE, OneLineParser, UsageError, guarded
-from .config import ConfigError, GeneratorConfig
+from .config import ConfigError
+from .generate_args import add_generate_flags, resolve_config
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "main"]
 
 
 # ----------------------------------------------------------------------------- generate
-
-
-def _add_generate(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--preset", default="tiny",
-                   help="tiny | stillbox | stillbox-rot (default: tiny)")
-    p.add_argument("--config", type=Path,
-                   help="JSON file: full or partial config, applied after the preset")
-    p.add_argument("--out", type=Path, required=True, help="output dataset directory")
-    p.add_argument("--seed", type=int, help="base seed (scene i draws from (seed, i))")
-    p.add_argument("--scenes", type=int, help="number of scenes (at every resolution)")
-    p.add_argument("--full", action="store_true",
-                   help="original release counts per resolution: 80000/16000/3200/3200 at "
-                        "64/128/256/512")
-    p.add_argument("--resolutions", type=int, nargs="+", help="square image sizes, e.g. 64 128")
-    p.add_argument("--frames", type=int, help="frames per scene")
-    p.add_argument("--time-step", type=float, help="seconds between frames")
-    p.add_argument("--displacement", type=float, nargs="+", metavar="M",
-                   help="metres per frame: one value (fixed) or MIN MAX")
-    p.add_argument("--max-heading", type=float, metavar="DEG",
-                   help="largest angle between the motion and frame 0's optical axis "
-                        "(180 = any direction, the default; 30 = mostly forward)")
-    p.add_argument("--rotation", choices=["off", "range", "fixed"], help="rotation mode")
-    p.add_argument("--angular-speed", type=float, nargs="+", metavar="RAD_S",
-                   help="rad/s: one value with --rotation fixed, MIN MAX with --rotation range")
-    p.add_argument("--fov", type=float, help="horizontal field of view, degrees")
-    p.add_argument("--shading", choices=["flat", "lit"],
-                   help="lit = Lambertian, lights fixed in the world (default; brightness "
-                        "constancy holds), flat = unlit texture colour")
-    p.add_argument("--backend", choices=["auto", "egl", "osmesa"],
-                   help="OpenGL platform (env STILLBOX_GL also works)")
-    p.add_argument("--image-format", choices=["jpg", "png"])
-    p.add_argument("--jpeg-quality", type=int)
-    p.add_argument("--depth-format", choices=["npy", "exr"],
-                   help="npy (what the original loaders read) or exr (OpenEXR float32; "
-                        "see --exr-compression)")
-    p.add_argument("--exr-compression", choices=["zip", "pxr24"],
-                   help="with --depth-format exr: zip (lossless, default; about the size of "
-                        ".npy) or pxr24 (lossy, relative error < 1.5e-5; 2.6x smaller than .npy "
-                        "at 64 px, 7.1x at 512)")
-    p.add_argument("--scenes-per-shard", type=int)
-    p.add_argument("--textures", type=Path, help="folder of your own photos to texture scenes with")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="any config field, e.g. --set scene.num_primitives_range=10,20 "
-                        "(repeatable)")
-    p.add_argument("--workers", type=int,
-                   help="worker processes (local) or CPUs of a local Ray (default: all cores)")
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
-                   help="local processes (default) or Ray tasks (pip install 'ray[default]')")
-    p.add_argument("--ray-address", metavar="ADDR",
-                   help="join a running Ray cluster (e.g. auto, ray://head:10001); implies "
-                        "--executor ray")
-    p.add_argument("--ray-timeout", type=float, default=30.0, metavar="S",
-                   help="give up joining --ray-address after this many seconds (default 30)")
-    p.add_argument("--gpus-per-task", type=float, default=0.0, metavar="G",
-                   help="Ray only: GPUs per shard task (each renders on its GPU via EGL)")
-    p.add_argument("--no-space-check", action="store_true",
-                   help="skip the free-space check before starting")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")
-    p.add_argument("--progress-every", type=float, default=30.0, metavar="SECONDS",
-                   help="when stdout is not a terminal (nohup, a scheduler, > log): a plain "
-                        "progress line every SECONDS (default 30)")
-    p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--renderer", choices=["pyrender", "fake"], default="pyrender",
-                   help=argparse.SUPPRESS)
-
-
-def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
-    """Preset, then --config file, then individual flags, then --set overrides."""
-    from .presets import FULL_SCENE_COUNTS, preset_config
-
-    cfg = preset_config(args.preset)
-    if args.config is not None:
-        data = read_json_object(args.config, "--config")
-        data = data.get("config", data)  # accept a dataset.json too
-        if not isinstance(data, dict):
-            raise UsageError(f"--config {args.config}: its \"config\" must be a JSON object")
-        cfg = GeneratorConfig.from_dict(_deep_merge(cfg.to_dict(), data))
-    ov: dict = {}
-    if args.seed is not None:
-        ov["seed"] = args.seed
-    if args.scenes is not None:
-        ov["num_scenes"] = args.scenes
-    if args.resolutions:
-        ov["render.resolutions"] = tuple(args.resolutions)
-    if args.full:
-        res = tuple(args.resolutions or FULL_SCENE_COUNTS)
-        unknown = [r for r in res if r not in FULL_SCENE_COUNTS]
-        if unknown:
-            raise UsageError(f"--full knows counts for {sorted(FULL_SCENE_COUNTS)} only, "
-                             f"not {unknown}")
-        ov["render.resolutions"] = res
-        ov["scene_counts"] = tuple(FULL_SCENE_COUNTS[r] for r in res)
-        ov["num_scenes"] = max(ov["scene_counts"])
-    for flag, key in [("frames", "trajectory.num_frames"), ("time_step", "trajectory.time_step"),
-                      ("rotation", "trajectory.rotation"),
-                      ("max_heading", "trajectory.max_heading_deg"), ("fov", "render.hfov_deg"),
-                      ("shading", "render.shading"), ("backend", "render.backend"),
-                      ("image_format", "output.image_format"),
-                      ("jpeg_quality", "output.jpeg_quality"),
-                      ("depth_format", "output.depth_format"),
-                      ("exr_compression", "output.exr_compression"),
-                      ("scenes_per_shard", "output.scenes_per_shard")]:
-        if getattr(args, flag) is not None:
-            ov[key] = getattr(args, flag)
-    if args.textures is not None:
-        ov["output.textures_dir"] = os.path.realpath(args.textures)  # never raises on loops
-    if args.displacement:
-        ov["trajectory.displacement_range"] = _one_or_two("--displacement", args.displacement)
-    if args.angular_speed:
-        vals = _one_or_two("--angular-speed", args.angular_speed)
-        mode = args.rotation or ("fixed" if len(args.angular_speed) == 1 else "range")
-        ov["trajectory.rotation"] = mode
-        if mode == "fixed":
-            if len(args.angular_speed) != 1:
-                raise UsageError("--rotation fixed takes one --angular-speed value")
-            ov["trajectory.angular_speed"] = vals[0]
-        else:
-            ov["trajectory.angular_speed_range"] = vals
-    for item in args.set:
-        if "=" not in item:
-            raise UsageError(f"--set expects KEY=VALUE, got {item!r}")
-        key, value = item.split("=", 1)
-        ov[key.strip()] = _parse_value(value)
-    return cfg.override(ov).validate()
-
-
-def read_json_object(path: Path, what: str) -> dict:
-    """The JSON object in ``path`` (UsageError naming ``what`` and the file otherwise: missing,
-    a directory, not UTF-8, not JSON, nested too deep, or not an object)."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError) as e:  # ValueError: JSON and UTF-8 errors
-        why = getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0]
-        raise UsageError(f"cannot read {what} {path}: {why}") from None
-    if not isinstance(data, dict):
-        raise UsageError(f"{what} {path} must hold a JSON object, not {type(data).__name__}")
-    return data
-
-
-def _one_or_two(flag: str, vals: list[float]) -> tuple[float, float]:
-    if len(vals) not in (1, 2):
-        raise UsageError(f"{flag} takes one or two values, got {len(vals)}")
-    return (vals[0], vals[-1])
-
-
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def _deep_merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for k, v in extra.items():
-        nested = isinstance(v, dict) and isinstance(out.get(k), dict)
-        out[k] = _deep_merge(out[k], v) if nested else v
-    return out
 
 
 def _command_line(args: argparse.Namespace) -> str:
@@ -395,7 +236,7 @@ def _run_stats(args: argparse.Namespace) -> int:
 
 
 COMMANDS: dict[str, tuple[Callable, Callable, str]] = {
-    "generate": (_add_generate, _run_generate, "generate a dataset"),
+    "generate": (add_generate_flags, _run_generate, "generate a dataset"),
     "verify": (_add_verify, _run_verify, "check a dataset: files, shapes, lists, reprojection"),
     "preview": (_add_preview, _run_preview, "contact sheet PNG and GIFs of a few scenes"),
     "doctor": (_add_doctor, _run_doctor, "check OpenGL backends, render a test frame, print fixes"),

@@ -7,6 +7,9 @@ stdlib only.
 - :func:`from_dict` / :func:`to_dict`: nested dataclass fields (by annotation) recursively;
   values coerced strictly by :func:`stillbox_gen.coerce.coerce`;
 - :func:`override`: a copy with dotted keys applied (``{"render.z_far": 600}``);
+  :func:`deep_merge` lays a partial config dict over a whole one, :func:`parse_value` reads
+  the value of a ``key=value`` item (``--set``, ``stream:`` specs), :func:`read_json_object`
+  a config file;
 - :func:`check_types`: the type check of a dataclass built in code (no coercion there);
 - :func:`add_flags` / :func:`flag_values`: one ``--field-name`` flag per field.
 
@@ -19,11 +22,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import types
 import typing
 from collections.abc import Callable
 from dataclasses import field, fields
+from pathlib import Path
 from typing import Any
 
 from .coerce import coerce, expected, optional_of, short
@@ -96,6 +101,37 @@ def override(obj: Any, dotted: dict[str, Any], error: Error) -> Any:
             raise error(f"unknown config key {key!r}")
         node[parts[-1]] = value
     return from_dict(type(obj), data, error)
+
+
+def read_json_object(path: str | Path, what: str, error: Error) -> dict:
+    """The JSON object in the file ``path``; ``error`` naming ``what`` and the file otherwise
+    (missing, a directory, not UTF-8, not JSON, nested too deep, or not an object)."""
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as e:  # ValueError: JSON and UTF-8 errors
+        why = getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0]
+        raise error(f"cannot read {what} {path}: {why}") from None
+    if not isinstance(data, dict):
+        raise error(f"{what} {path} must hold a JSON object, not {type(data).__name__}")
+    return data
+
+
+def deep_merge(base: dict, extra: dict) -> dict:
+    """``base`` with ``extra`` laid over it, nested dicts merged key by key (copies)."""
+    out = dict(base)
+    for k, v in extra.items():
+        nested = isinstance(v, dict) and isinstance(out.get(k), dict)
+        out[k] = deep_merge(out[k], v) if nested else v
+    return out
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value: JSON when it parses (``20``, ``[0, 0.3]``, ``true``), else the
+    string itself (``lit``, ``10,20``)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
 
 
 def _type_ok(value: Any, tp: Any) -> bool:

@@ -18,11 +18,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
 from stillbox_gen.boundary import OneLineParser, UsageError
-from stillbox_gen.dataclass_io import add_flags, flag_values
+from stillbox_gen.dataclass_io import add_flags, flag_values, read_json_object
 
 from .checkpoint import load_checkpoint
 from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
@@ -75,7 +74,7 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                          f"{run_dir} with its own config.json: give one of them")
     source = saved if resume else (Path(known.config) if known.config else None)
     if source is not None:
-        base = RunConfig.from_dict(read_run_config(source))
+        base = RunConfig.from_dict(read_json_object(source, "the run config", ConfigError))
         if known.method and known.method != base.method:
             what = f"{run_dir} is a {base.method} run" if resume else \
                 f"{source} is a {base.method} config"
@@ -102,15 +101,3 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
         for split in {cfg.data.train_split, cfg.data.val_split}:
             load_sequences(cfg.data.root, split)  # DatasetError (one line) if missing / empty
     return cfg, run, resume
-
-
-def read_run_config(path: Path) -> dict:
-    """The JSON object of a saved run config (ConfigError, one line, otherwise)."""
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError) as e:
-        why = (str(e).splitlines() or [type(e).__name__])[0]
-        raise ConfigError(f"cannot read the run config {path}: {why}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"the run config {path} must hold a JSON object")
-    return data

@@ -56,24 +56,35 @@ def _batched(*xs):
     return [t[None] if t.dim() == 2 else t for t in (_t(x) for x in xs)]
 
 
-def valid_depth_mask(gt, displacement=None, nominal: float = 0.3,
+def _per_sample(nominal, like: torch.Tensor):
+    """A float stays a float; a ``(B,)`` tensor / array becomes ``(B, 1, 1)`` like ``like``."""
+    if isinstance(nominal, (int, float)):
+        return nominal
+    return _t(nominal).to(like.device, like.dtype).reshape(-1, 1, 1)
+
+
+def valid_depth_mask(gt, displacement=None, nominal=0.3,
                      max_depth: float = 100.0) -> torch.Tensor:
     """``(B, H, W)`` bool: ``gt > 0`` and ``gt * nominal / displacement <= max_depth``
-    (``displacement (B,)`` metres; None means ``displacement = nominal``)."""
+    (``displacement (B,)`` metres; None means ``displacement = nominal``; ``nominal`` a float
+    or ``(B,)``)."""
     (gt,) = _batched(gt)
     gt = gt.double()
     if displacement is None:
         limit = torch.full((gt.shape[0], 1, 1), max_depth, dtype=gt.dtype, device=gt.device)
     else:
-        limit = (_t(displacement).double().to(gt.device) * (max_depth / nominal)).view(-1, 1, 1)
+        d = _t(displacement).double().to(gt.device).view(-1, 1, 1)
+        limit = d * (max_depth / _per_sample(nominal, d))
     return (gt > 0) & (gt <= limit)
 
 
-def scale_from_displacement(output, displacement, nominal: float = 0.3) -> torch.Tensor:
-    """Metric depth from DepthNet's output: ``output * d / nominal``, ``d (B,)`` metres."""
+def scale_from_displacement(output, displacement, nominal=0.3) -> torch.Tensor:
+    """Metric depth from a depth output that corresponds to a displacement ``nominal``:
+    ``output * d / nominal``, ``d (B,)`` metres. DepthNet: ``nominal`` = D0 (a float); a
+    monocular net scaled by its pose network: ``nominal`` = that network's ``|t|`` ``(B,)``."""
     (output,) = _batched(output)
     d = _t(displacement).to(output.device, output.dtype).reshape(-1, 1, 1)
-    return output * (d / nominal)
+    return output * (d / _per_sample(nominal, d))
 
 
 def scale_gt_median(pred, gt, valid) -> torch.Tensor:
@@ -94,15 +105,16 @@ def scale_gt_median(pred, gt, valid) -> torch.Tensor:
 SCALES = ("pose_scale", "gt_scale")
 
 
-def scaled_metrics(output, gt, displacement, nominal: float = 0.3, max_depth: float = 100.0,
+def scaled_metrics(output, gt, displacement, nominal=0.3, max_depth: float = 100.0,
                    scales: Sequence[str] = SCALES) -> dict[str, dict[str, torch.Tensor]]:
     """THE evaluation protocol: ``{scale: per_image_metrics(...)}`` for each of ``scales``.
 
-    output: ``(B, H, W)`` DepthNet output in nominal-displacement metres (at ``gt``'s size);
-    gt: ``(B, H, W)`` planar z-depth, metres; displacement: ``(B,)`` metres between the two
-    camera centres. Valid pixels: :func:`valid_depth_mask` (``0 < gt`` and ``gt * D0 / d <=
-    max_depth``). ``pose_scale``: ``output * d / D0``; ``gt_scale``: that depth rescaled per
-    image by ``median(gt) / median(depth)`` (:func:`scale_gt_median`)."""
+    output: ``(B, H, W)`` depth output (at ``gt``'s size) for a displacement ``nominal``
+    (DepthNet: metres for D0, a float; see :func:`scale_from_displacement`); gt: ``(B, H, W)``
+    planar z-depth, metres; displacement: ``(B,)`` metres between the two camera centres.
+    Valid pixels: :func:`valid_depth_mask` (``0 < gt`` and ``gt * D0 / d <= max_depth``).
+    ``pose_scale``: ``output * d / D0``; ``gt_scale``: that depth rescaled per image by
+    ``median(gt) / median(depth)`` (:func:`scale_gt_median`)."""
     unknown = set(scales) - set(SCALES)
     if unknown:
         raise ValueError(f"unknown scale {sorted(unknown)[0]!r}: choose from {SCALES}")

@@ -13,6 +13,7 @@ from trainer.metrics import (
     depth_metrics,
     scale_from_displacement,
     scale_gt_median,
+    scaled_metrics,
     valid_depth_mask,
 )
 
@@ -87,3 +88,29 @@ def test_accumulator_groups():
     assert acc.result(0)["abs_rel"] == pytest.approx(0.0)
     assert acc.result(1)["abs_rel"] == pytest.approx(1.0)
     assert acc.result()["abs_rel"] == pytest.approx(1 / 3)
+
+
+def test_scaled_metrics_known_answers():
+    """THE protocol on known answers: DepthNet's output for D0 = 0.3 m of a pair 0.15 m apart
+    is twice the depth; a wrong scale is fixed by gt_scale only; a per-sample nominal (a
+    monocular net scaled by its pose network's |t|) scales each image; the mask keeps what the
+    network can represent (gt * D0 / d <= max_depth)."""
+    gt = torch.tensor(np.stack([GT, GT * 3]))
+    disp = torch.tensor([0.15, 0.15], dtype=torch.float64)
+    m = scaled_metrics(gt * 2, gt, disp, nominal=0.3, max_depth=100.0)
+    for s in ("pose_scale", "gt_scale"):
+        assert torch.allclose(m[s]["abs_rel"], torch.zeros(2, dtype=torch.float64))
+        assert m[s]["valid_pixels"].tolist() == [3, 3]
+    m = scaled_metrics(gt * 3, gt, disp, nominal=0.3)  # 1.5x too deep
+    assert torch.allclose(m["pose_scale"]["abs_rel"], torch.full((2,), 0.5, dtype=torch.float64))
+    assert torch.allclose(m["gt_scale"]["abs_rel"], torch.zeros(2, dtype=torch.float64))
+    t_pred = torch.tensor([0.5, 2.0], dtype=torch.float64)
+    out = gt * (t_pred / disp)[:, None, None]
+    m = scaled_metrics(out, gt, disp, nominal=t_pred, max_depth=1e9, scales=("pose_scale",))
+    assert set(m) == {"pose_scale"}
+    assert torch.allclose(m["pose_scale"]["abs_rel"], torch.zeros(2, dtype=torch.float64))
+    m = scaled_metrics(gt * 2, gt, disp, nominal=0.3, max_depth=6.0)  # limit 3 m at d = 0.15
+    assert m["pose_scale"]["valid_pixels"].tolist() == [2, 1]  # {1, 2} m; {3} m of {3, 6, 12}
+    with pytest.raises(ValueError, match="unknown scale"):
+        scaled_metrics(gt, gt, disp, scales=("median",))
+

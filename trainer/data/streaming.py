@@ -36,6 +36,7 @@ import numpy as np
 from torch.utils.data import IterableDataset
 
 from stillbox_gen.config import GeneratorConfig
+from stillbox_gen.dataclass_io import deep_merge, parse_value
 from stillbox_gen.presets import preset_config
 from stillbox_gen.stream import worker_context
 
@@ -68,13 +69,6 @@ def is_stream(root: str) -> bool:
     return isinstance(root, str) and root.startswith(PREFIX)
 
 
-def _value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def parse_stream_spec(text: str) -> StreamSpec:
     """``stream:PRESET[:k=v,...]`` or ``stream:FILE.json`` -> :class:`StreamSpec`
     (ConfigError, one line, when invalid)."""
@@ -99,13 +93,13 @@ def parse_stream_spec(text: str) -> StreamSpec:
             key, eq, value = item.partition("=")
             if not eq:
                 raise ConfigError(f"stream spec item {item!r} is not key=value")
-            stream[key.strip()] = _value(value.strip())
+            stream[key.strip()] = parse_value(value.strip())
     gen_over = {k: v for k, v in stream.items() if k not in _STREAM_KEYS}
     stream = {k: v for k, v in stream.items() if k in _STREAM_KEYS}
     try:
         cfg = preset_config(preset or "tiny")
         if gen:
-            cfg = GeneratorConfig.from_dict(_merge(cfg.to_dict(), gen))
+            cfg = GeneratorConfig.from_dict(deep_merge(cfg.to_dict(), gen))
         cfg = cfg.override(gen_over).validate()
         res = int(stream.pop("resolution", cfg.render.resolutions[0]))
         cfg = cfg.override({"render.resolutions": (res,), "scene_counts": ()}).validate()
@@ -120,13 +114,6 @@ def parse_stream_spec(text: str) -> StreamSpec:
     if spec.renderer not in ("pyrender", "fake") or spec.codec not in ("disk", "raw"):
         raise ConfigError(f"stream spec {text!r}: renderer pyrender|fake, codec disk|raw")
     return spec
-
-
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for k, v in extra.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
 
 
 def resolve_data_arg(root: str) -> StreamSpec | None:
