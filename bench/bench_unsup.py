@@ -79,12 +79,7 @@ def learning_check(a) -> None:
     from trainer.data.sequences import StillboxSequences
     from trainer.eval.posenet import evaluate_posenet_checkpoint, format_posenet_table
     from trainer.loop import fit
-    from trainer.metrics import (
-        MetricAccumulator,
-        per_image_metrics,
-        scale_gt_median,
-        valid_depth_mask,
-    )
+    from trainer.metrics import MetricAccumulator, scaled_metrics
 
     out = Path(a.learn)
     if not (out / "data" / "dataset.json").is_file():
@@ -133,9 +128,9 @@ def learning_check(a) -> None:
             if r == int(s.tgt):
                 continue
             T = np.linalg.inv(s.poses[r].double().numpy()) @ s.poses[int(s.tgt)].double().numpy()
-            valid = valid_depth_mask(gt, torch.tensor([np.linalg.norm(T[:3, 3])]))
-            const = scale_gt_median(torch.ones_like(gt), gt, valid)  # median GT everywhere
-            acc.add(per_image_metrics(const, gt, valid))
+            disp = torch.tensor([np.linalg.norm(T[:3, 3])])
+            acc.add(scaled_metrics(torch.ones_like(gt), gt, disp,  # median GT everywhere
+                                   scales=("gt_scale",))["gt_scale"])
     res["constant_median"] = acc.result()
     res["train_seconds"], res["steps"], res["options"] = train_s, a.train_steps, vars(opts)
     (out / f"{tag}.json").write_text(json.dumps(res, indent=2, default=str))

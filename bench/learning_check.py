@@ -33,12 +33,7 @@ from trainer.checkpoint import load_checkpoint  # noqa: E402
 from trainer.eval.evaluate import evaluate  # noqa: E402
 from trainer.loop import fit  # noqa: E402
 from trainer.methods.supervised import SupervisedOptions  # noqa: E402
-from trainer.metrics import (  # noqa: E402
-    MetricAccumulator,
-    per_image_metrics,
-    scale_gt_median,
-    valid_depth_mask,
-)
+from trainer.metrics import MetricAccumulator, scaled_metrics  # noqa: E402
 
 
 def generate(out: Path, scenes: int, seed: int) -> Path:
@@ -57,10 +52,10 @@ def constant_baseline(root: Path, split: str, d: DataConfig) -> dict:
                    d.nominal_displacement)
     acc = MetricAccumulator()
     for b in eval_loader(ds, 64, 0):
-        valid = valid_depth_mask(b.depth, b.displacement, d.nominal_displacement, d.max_depth)
         # ones rescaled by the GT median ratio = each image's median GT depth everywhere
-        const = scale_gt_median(torch.ones_like(b.depth), b.depth, valid)
-        acc.add(per_image_metrics(const, b.depth, valid))
+        acc.add(scaled_metrics(torch.ones_like(b.depth), b.depth, b.displacement,
+                               d.nominal_displacement, d.max_depth,
+                               scales=("gt_scale",))["gt_scale"])
     return acc.result()
 
 
