@@ -22,7 +22,8 @@ A method is an object with::
         `stillbox-train eval` / `infer` load from a checkpoint of any method.
     train_datasets(cfg) -> (train_ds, val_ds)            # cfg.data.root: a folder on disk
     stream_datasets(cfg, spec) -> (train_ds, val_ds)     # cfg.data.root: "stream:..." (spec:
-                                                         # trainer.data.streaming.StreamSpec)
+                                                         # trainer.data.streaming.StreamSpec;
+                                                         # ConfigError if it cannot stream)
         torch Datasets. A map-style train_ds is drawn with indices from
         trainer.data.pairs.StepSampler (index % len(ds) = item; the whole index seeds the
         augmentation: use numpy.random.default_rng([cfg.train.seed, index])); a stream is an
