@@ -6,6 +6,10 @@ frames (metres, e.g. speed / fps), the pair's displacement is ``shift * displace
 metric depth of frame ``k`` is ``output * shift * displacement / D0``. Written per frame:
 ``<stem>.npy`` (``(H, W) float32`` metres, input resolution) and ``<stem>.png`` (colour map,
 near = bright), plus ``infer.json`` with the parameters. The first ``shift`` frames get no depth.
+A monocular checkpoint (SfMLearner) sees frame ``k`` in a window of its ``seq_length``
+frames ``shift`` apart centred on ``k``; its depth is scaled by ``shift * displacement`` over
+its pose network's displacement between frames ``k - shift`` and ``k`` (the "P" scale); the
+first and last ``shift * (seq_length // 2)`` frames get no depth.
 Images run at their own size (any size >= 64 px; multiples of 64 avoid cropping inside the
 net); the network assumes a field of view like its training data's (90 deg for Still Box).
 """
@@ -21,6 +25,7 @@ import torch
 from stillbox_gen.progress import bar
 
 from .data.pairs import depthnet_input, hwc_to_chw
+from .data.sequences import SequenceSample
 from .device import resolve_device
 from .eval.evaluate import load_for_eval
 from .logging_utils import colorize
@@ -95,17 +100,22 @@ def check_inputs(images: str | Path, displacement: float, frame_shift: int | Non
 @torch.no_grad()
 def infer(checkpoint: str | Path, images: str | Path, displacement: float, out: str | Path,
           frame_shift: int | None = None, device: str = "auto", batch_size: int = 8) -> list[Path]:
-    """Run DepthNet over the frames (see module doc). Returns the ``.npy`` paths written.
-    Raises InferError / CheckpointError before writing anything when inputs are bad."""
+    """Run the checkpoint's depth network over the frames (see module doc). Returns the
+    ``.npy`` paths written. Raises InferError / CheckpointError before writing anything when
+    inputs are bad."""
     frames, _ = check_inputs(images, displacement, frame_shift, out)
     dev = resolve_device(device)
     models = load_for_eval(checkpoint, dev)
-    net, cfg = models.depthnet, models.cfg
-    shift = int(frame_shift or cfg.data.frame_shift)
-    if len(frames) < shift + 1:
+    cfg = models.cfg
+    mono = models.pair is None  # SfMLearner: windows, scale from its pose network
+    shift = int(frame_shift or (models.gap if mono else cfg.data.frame_shift))
+    half = models.frames // 2 if mono else 0
+    first, last = (half * shift, len(frames) - half * shift) if mono else (shift, len(frames))
+    need = 2 * half * shift + 1 if mono else shift + 1
+    if len(frames) < need:
         raise InferError(f"--images holds {len(frames)} frames; frame shift {shift} needs "
-                         f"at least {shift + 1}")
-    scale = shift * float(displacement) / cfg.data.nominal_displacement
+                         f"at least {need}")
+    pair_m = shift * float(displacement)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cache: dict[int, torch.Tensor] = {}
@@ -113,27 +123,43 @@ def infer(checkpoint: str | Path, images: str | Path, displacement: float, out: 
     def frame(k: int) -> torch.Tensor:
         if k not in cache:
             cache[k] = hwc_to_chw(_load(frames[k]))
-            cache.pop(k - 2 * shift - batch_size, None)  # bounded memory on long videos
+            cache.pop(k - 2 * shift * max(1, half) - batch_size, None)  # bounded memory
         return cache[k]
 
+    def depth_of(ks: list[int]) -> torch.Tensor:
+        if not mono:
+            ref = torch.stack([frame(k - shift) for k in ks]).to(dev)
+            tgt = torch.stack([frame(k) for k in ks]).to(dev)
+            return models.pair(depthnet_input(ref, tgt)).float() * (
+                pair_m / cfg.data.nominal_displacement)
+        imgs = torch.stack([torch.stack([frame(k + j * shift) for j in range(-half, half + 1)])
+                            for k in ks]).to(dev)  # (B, N, 3, H, W) uint8
+        n = len(ks)
+        batch = SequenceSample(imgs, None, None, None, None,
+                               torch.full((n,), half, dtype=torch.long, device=dev), None,
+                               None, None)
+        ref = torch.full((n,), half - 1, dtype=torch.long, device=dev)  # the frame before
+        p = models.predict(batch, ref, models.modes[0])
+        return p.depth * (pair_m / p.output_displacement)[:, None, None]
+
     written = []
-    targets = list(range(shift, len(frames)))
+    targets = list(range(first, last))
     for s in bar(range(0, len(targets), batch_size), desc="infer", unit="batch"):
         ks = targets[s : s + batch_size]
-        ref = torch.stack([frame(k - shift) for k in ks]).to(dev)
-        tgt = torch.stack([frame(k) for k in ks]).to(dev)
-        depth = (net.predict(depthnet_input(ref, tgt)).float() * scale).cpu().numpy()
+        depth = depth_of(ks).cpu().numpy()
         if not np.isfinite(depth).all():
             raise InferError(f"non-finite depth for frames {frames[ks[0]].name}..: the network "
-                             f"output times the scale {scale:g} overflows; check --displacement")
+                             f"output times the displacement overflows; check --displacement")
         for k, dmap in zip(ks, depth, strict=True):
             stem = frames[k].stem
             np.save(out / f"{stem}.npy", dmap.astype(np.float32))
             _save_png(out / f"{stem}.png", colorize(dmap))
             written.append(out / f"{stem}.npy")
     info = {"checkpoint": str(checkpoint), "images": str(images), "frames": len(frames),
-            "frame_shift": shift, "displacement_per_frame_m": float(displacement),
-            "pair_displacement_m": shift * float(displacement),
+            "method": cfg.method, "frame_shift": shift,
+            "displacement_per_frame_m": float(displacement), "pair_displacement_m": pair_m,
+            "scale": ("pair displacement / the pose network's |t| (frame k - shift vs k)"
+                      if mono else "pair displacement / nominal displacement"),
             "nominal_displacement_m": cfg.data.nominal_displacement,
             "outputs": [p.name for p in written]}
     (out / "infer.json").write_text(json.dumps(info, indent=2) + "\n")

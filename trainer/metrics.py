@@ -18,10 +18,12 @@ Protocol, stated once and applied nowhere else:
 
 Scale modes (label the results with them): :func:`scale_gt_median` (per-image median ratio, the
 usual but unrealistic protocol) and :func:`scale_from_displacement` (DepthNet's convention,
-``depth = output * d / D0`` with the real displacement ``d``, what a speedometer gives).
-:func:`scaled_metrics` is THE evaluation protocol built on them: from DepthNet's output, the GT
-depth and the displacement, the per-image metrics under ``pose_scale`` and ``gt_scale``
-(the latter median-scales the pose-scaled depth); every evaluation calls it.
+``depth = output * d / D0`` with the real displacement ``d``, what a speedometer gives; for a
+monocular network, ``output * d / |t_pred|`` with its pose network's translation: the "P"
+scale of the 2018 paper's SfMLearner rows). :func:`scaled_metrics` is THE evaluation protocol
+built on them: from a network's output, the GT depth and the displacement, the per-image
+metrics under ``pose_scale`` and ``gt_scale`` (the latter median-scales the pose-scaled
+depth) on pixels that depend on the ground truth only; every evaluation calls it.
 
 Pose errors (radians; no hidden scaling): both arguments are relative transforms with the SAME
 convention, ``T_i_t (..., 4, 4)`` (frame-t points into frame i, docs/unsupervised.md); compare
@@ -106,20 +108,29 @@ SCALES = ("pose_scale", "gt_scale")
 
 
 def scaled_metrics(output, gt, displacement, nominal=0.3, max_depth: float = 100.0,
-                   scales: Sequence[str] = SCALES) -> dict[str, dict[str, torch.Tensor]]:
+                   scales: Sequence[str] = SCALES, *, output_displacement=None
+                   ) -> dict[str, dict[str, torch.Tensor]]:
     """THE evaluation protocol: ``{scale: per_image_metrics(...)}`` for each of ``scales``.
 
-    output: ``(B, H, W)`` depth output (at ``gt``'s size) for a displacement ``nominal``
-    (DepthNet: metres for D0, a float; see :func:`scale_from_displacement`); gt: ``(B, H, W)``
-    planar z-depth, metres; displacement: ``(B,)`` metres between the two camera centres.
-    Valid pixels: :func:`valid_depth_mask` (``0 < gt`` and ``gt * D0 / d <= max_depth``).
-    ``pose_scale``: ``output * d / D0``; ``gt_scale``: that depth rescaled per image by
-    ``median(gt) / median(depth)`` (:func:`scale_gt_median`)."""
+    output: ``(B, H, W)`` depth output (at ``gt``'s size); gt: ``(B, H, W)`` planar z-depth,
+    metres; displacement: ``(B,)`` metres between the two camera centres (reference and
+    target). nominal: D0, the nominal displacement of the protocol (a float).
+    output_displacement: the displacement the output's scale corresponds to: None = ``nominal``
+    (DepthNet, whose output is depth for D0), or ``(B,)`` (a monocular network scaled by its
+    pose network: that network's ``|t|``, "true over predicted displacement").
+    Valid pixels: :func:`valid_depth_mask` with ``nominal`` (``0 < gt`` and
+    ``gt * D0 / d <= max_depth``): they depend on the ground truth and the pair only, never
+    on a prediction, so every method is scored on the same pixels.
+    ``pose_scale``: ``output * d / output_displacement`` (:func:`scale_from_displacement`);
+    ``gt_scale``: that depth rescaled per image by ``median(gt) / median(depth)``
+    (:func:`scale_gt_median`)."""
     unknown = set(scales) - set(SCALES)
     if unknown:
         raise ValueError(f"unknown scale {sorted(unknown)[0]!r}: choose from {SCALES}")
     valid = valid_depth_mask(gt, displacement, nominal, max_depth)
-    depth = scale_from_displacement(output, displacement, nominal)
+    depth = scale_from_displacement(output, displacement,
+                                    nominal if output_displacement is None else
+                                    output_displacement)
     out = {}
     if "pose_scale" in scales:
         out["pose_scale"] = per_image_metrics(depth, gt, valid)
@@ -194,6 +205,11 @@ class MetricAccumulator:
 
     def groups(self) -> list[Hashable]:
         return sorted(k for k in set(self._n) | set(self._skipped) if k is not None)
+
+    def group_sums(self, group: Hashable) -> tuple[dict[str, float], int]:
+        """``({metric: sum over the group's images}, images)``: what a bootstrap over groups
+        (e.g. test scenes, :mod:`trainer.eval.bootstrap`) resamples."""
+        return {k: self._sum[group][k] for k in METRIC_NAMES}, self._n[group]
 
 
 # ----------------------------------------------------------------------------- pose errors

@@ -1,5 +1,9 @@
 """Evaluate a checkpoint's DepthNet (of any method) on a split, under both scale protocols.
 
+A checkpoint without a pair network (SfMLearner: one frame in, depth up to scale) is scored on
+windows instead, target = the middle frame, each other frame the reference, ``pose_scale``
+being "P" (``output · |t_GT| / |t_pred|``, :mod:`trainer.eval.windows`).
+
 Pairs are ``(i, i + frame_shift)`` of every scene (:class:`trainer.data.pairs.EvalPairs`), the
 depth is the second frame's. DepthNet's output (nominal displacement D0, bilinearly upsampled
 to the image size) is turned into metres two ways by :func:`trainer.metrics.scaled_metrics`
@@ -63,7 +67,10 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split: str = "test",
     """
     dev = resolve_device(device)
     models = load_for_eval(checkpoint, dev)
-    net, cfg = models.depthnet, models.cfg
+    if models.pair is None:  # a monocular method (SfMLearner): windows, its own mode
+        return _evaluate_windows(models, checkpoint, data_root, split, batch_size, dev,
+                                 workers, max_pairs)
+    net, cfg = models.pair, models.cfg
     d = cfg.data
     shift = int(frame_shift or d.frame_shift)
     stab = {"on": True, "off": False}.get(stabilize)
@@ -78,7 +85,7 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split: str = "test",
     loader = eval_loader(ds, batch_size, workers, pin_memory=dev.type == "cuda")
     for batch in bar(loader, desc=f"eval {split}", unit="batch"):
         batch = batch_to(batch, dev)
-        out = net.predict(pair_input(batch, stab)).float()
+        out = net(pair_input(batch, stab)).float()
         metrics = scaled_metrics(out, batch.depth, batch.displacement, d.nominal_displacement,
                                  d.max_depth)
         groups = None
@@ -104,6 +111,31 @@ def evaluate(checkpoint: str | Path, data_root: str | Path, split: str = "test",
                          **{s: accs[s].result(g) for s in SCALES}})
         result["rotation_bins"] = bins
     return result
+
+
+def _evaluate_windows(models: EvalModels, checkpoint, data_root, split: str, batch_size: int,
+                      dev: torch.device, workers: int, max_pairs: int) -> dict[str, Any]:
+    """:func:`evaluate` of a checkpoint without a pair network: every window of its
+    ``frames`` / ``gap`` (target = middle, each other frame the reference), in its own mode
+    (:func:`trainer.eval.windows.evaluate_windows`); no rotation bins."""
+    from ..data.sequences import open_sequences
+    from .windows import evaluate_windows
+
+    cfg, mode = models.cfg, models.modes[0]
+    ds = open_sequences(data_root, split, models.frames, models.gap, with_depth=True,
+                        image_size=models.image_size)
+    w = evaluate_windows(models, ds, batch_size, dev, max_pairs, modes=(mode,), workers=workers)
+    return {
+        "checkpoint": str(checkpoint), "data": str(data_root), "split": split,
+        "method": cfg.method, "frame_shift": models.gap, "pairs": w.pairs, "stabilized": None,
+        "mode": mode, "seq_length": models.frames,
+        "nominal_displacement": cfg.data.nominal_displacement, "max_depth": cfg.data.max_depth,
+        "valid_mask": "gt > 0 and gt * D0 / displacement <= max_depth (no crop, no cap)",
+        "pose_scale_is": "output * |t_GT| / |t_pred| (true over the pose network's "
+                         "displacement, 'P')",
+        "pose_scale": w.result(mode, "pose_scale", ci=False),
+        "gt_scale": w.result(mode, "gt_scale", ci=False),
+    }
 
 
 def format_table(result: dict[str, Any]) -> str:

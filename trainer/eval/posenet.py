@@ -1,5 +1,5 @@
-"""Depth and pose evaluation of a checkpoint that has a pose network (the unsupervised method):
-what ``stillbox-train eval`` adds to its table for such checkpoints.
+"""Depth and pose evaluation of a checkpoint that has a pose network (the unsupervised method,
+SfMLearner): what ``stillbox-train eval`` adds to its table for such checkpoints.
 
 Windows of the run's ``frames`` / ``gap`` (:class:`trainer.methods.EvalModels`), target = the
 middle frame, every other frame in turn as the reference. Depth: ζ of DepthNet(I_r^stab, I_t)
@@ -7,24 +7,26 @@ with the reference stabilised by the pose network's rotation (``stab_posenet``) 
 rotation (``stab_gt``), each under ``pose_scale`` (``ζ · |t_r_t^GT| / D0``: the displacement
 magnitude a speedometer gives) and ``gt_scale`` (per-image median), by
 :func:`trainer.metrics.scaled_metrics`. Pose: the network's ``T_i_t`` vs GT, rotation angle and
-translation-direction angle, in degrees.
+translation-direction angle, in degrees. SfMLearner checkpoints: ``single_frame`` (depth of
+the target alone; ``pose_scale`` = "P", ``· |t_r_t^GT| / |t_r_t^pred|``). One loop for all:
+:func:`trainer.eval.windows.evaluate_windows`.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import torch
 
-from ..data.pairs import batch_to, eval_loader
 from ..data.sequences import open_sequences
 from ..device import resolve_device
-from ..geometry import gt_relative_poses
-from ..metrics import SCALES, MetricAccumulator, scaled_metrics, window_pose_errors
+from ..metrics import SCALES
 from .evaluate import load_for_eval
+from .windows import evaluate_windows
 
-STABILIZATIONS = (("stab_posenet", False), ("stab_gt", True))  # (label, GT-stabilised)
+#: table labels of the window modes this evaluation reports (those the checkpoint answers)
+LABELS = {"posenet_stabilized": "stab_posenet", "gt_stabilized": "stab_gt",
+          "single_frame": "single_frame"}
 
 
 @torch.no_grad()
@@ -32,47 +34,24 @@ def evaluate_posenet_checkpoint(checkpoint: str | Path, data_root: str | Path,
                                 split: str = "test", batch_size: int = 8, device: str = "auto",
                                 workers: int = 0, max_samples: int = 0) -> dict | None:
     """The evaluation described in the module docstring, as a JSON-able dict; None when the
-    checkpoint has no pose network. ``max_samples``: evaluate the first windows only (0 =
-    all)."""
+    checkpoint has no pose network. ``max_samples``: evaluate that many windows, spread
+    evenly (0 = all)."""
     dev = resolve_device(device)
     m = load_for_eval(checkpoint, dev, posenet=True)
-    if m.pose is None:
+    if not m.pose_modes:
         return None
-    d = m.cfg.data
     ds = open_sequences(data_root, split, m.frames, m.gap, with_depth=True,
                         image_size=m.image_size)
-    if max_samples and len(ds) > max_samples:
-        ds = torch.utils.data.Subset(ds, range(max_samples))
-    accs = {f"{st}/{sc}": MetricAccumulator() for st, _ in STABILIZATIONS for sc in SCALES}
-    rot, tdir = [], []
-    for batch in eval_loader(ds, batch_size, workers):
-        batch = batch_to(batch, dev)
-        N = batch.imgs.shape[1]
-        b = torch.arange(len(batch.tgt), device=dev)
-        gt = batch.depth[b, batch.tgt, 0]
-        T_gt = gt_relative_poses(batch.poses.double(), batch.tgt)
-        for r in range(N):
-            if r == N // 2:
-                continue
-            ref = torch.full_like(batch.tgt, r)
-            disp = T_gt[b, ref, :3, 3].norm(dim=-1)
-            for st, gt_stab in STABILIZATIONS:
-                p = m.pose(batch, ref, gt_stab)
-                res = scaled_metrics(p.depth, gt, disp, d.nominal_displacement, d.max_depth)
-                for sc in SCALES:
-                    accs[f"{st}/{sc}"].add(res[sc])
-        # the pose network's poses do not depend on the reference: the last pass's will do
-        e = window_pose_errors(p.T_pred, gt_relative_poses(batch.poses.float(), batch.tgt),
-                               p.others, batch.has_rotation, batch.has_translation)
-        rot.append(e["rot_err"].cpu())
-        tdir.append(e["trans_dir_err"].cpu())
-    rot_t, tdir_t = torch.cat(rot), torch.cat(tdir)
+    modes = tuple(k for k in LABELS if k in m.pose_modes or k in m.modes)
+    refs = m.frames - 1
+    w = evaluate_windows(m, ds, batch_size, dev, max_pairs=max_samples * refs, modes=modes,
+                         workers=workers)
     return {
         "checkpoint": str(checkpoint), "data": str(data_root), "split": split,
-        "seq_length": m.frames, "frame_gap": m.gap, "samples": len(ds),
-        "depth": {k: a.result() for k, a in accs.items()},
-        "pose": {"rot_err_deg": math.degrees(float(torch.nanmean(rot_t))),
-                 "trans_dir_err_deg": math.degrees(float(torch.nanmean(tdir_t))),
+        "seq_length": m.frames, "frame_gap": m.gap, "samples": w.pairs // refs,
+        "depth": {f"{LABELS[k]}/{sc}": w.result(k, sc, ci=False) for k in modes
+                  for sc in SCALES},
+        "pose": {**w.pose_errors_deg(),
                  "convention": "T_i_t (target-frame points into frame i), PoseNet vs GT"},
     }
 

@@ -14,15 +14,19 @@ Every checkpoint is evaluated on every level with its DepthNet input:
 - ``gt_stabilized``: the reference warped by the ground-truth rotation, ``K R_ref_tgt K^-1``
   (:func:`trainer.geometry.rotation_warp`), so only translation is left;
 - ``posenet_stabilized`` (checkpoints with a rotation-predicting PoseNet): the same warp with
-  PoseNet's rotation, as the unsupervised method does at inference.
+  PoseNet's rotation, as the unsupervised method does at inference;
+- ``single_frame`` (SfMLearner checkpoints): the depth of the target alone, "P" scale from
+  its pose network's displacement.
 
 Pairs: supervised checkpoints ``(i, i + frame_shift)`` (as ``stillbox-train eval``);
 unsupervised ones windows of the run's ``seq_length`` / ``frame_gap``, target = the middle
 frame, every other frame in turn the reference (as
 :func:`trainer.eval.posenet.evaluate_posenet_checkpoint`): whatever the checkpoint's method
 says (:class:`trainer.methods.EvalModels`). Metrics by :func:`trainer.metrics.scaled_metrics`
-under ``pose_scale`` (``output * d / D0`` with the real displacement d) and ``gt_scale``
-(per-image median ratio).
+under ``pose_scale`` (``output * d / D0`` with the real displacement d; SfMLearner: ``output *
+d / |t_pred|``) and ``gt_scale`` (per-image median ratio), through the one window evaluation
+(:mod:`trainer.eval.windows`), each with a 95 % interval from a bootstrap over the test scenes
+(:mod:`trainer.eval.bootstrap`).
 
 ``--train`` also trains one model per level (``fit``, small budget) on a training set of that
 level (seed ``--train-seed``, never the test seed) and evaluates those models on every level.
@@ -48,18 +52,13 @@ from stillbox_gen.config import ConfigError as GenConfigError
 from stillbox_gen.config import GeneratorConfig
 from stillbox_gen.index import open_resolution_root
 
-from .. import geometry as G
-from ..data.pairs import batch_to, eval_loader, images_to_float
-from ..data.streaming import sequence_windows
 from ..device import resolve_device
 from ..errors import ConfigError
 from ..fit_args import build_fit_config
-from ..geometry import gt_relative_poses
 from ..methods import DEFAULT_METHOD, METHODS, EvalModels
-from ..metrics import SCALES, MetricAccumulator, scaled_metrics, window_pose_errors
+from ..metrics import SCALES
 from .evaluate import load_for_eval
-
-MODES = ("unstabilized", "gt_stabilized", "posenet_stabilized")
+from .windows import evaluate_windows
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -193,8 +192,7 @@ class StudyModel:
 
     @property
     def modes(self) -> tuple[str, ...]:
-        m = self.models
-        return MODES if m.pose is not None and m.pose_rotation else MODES[:2]
+        return self.models.modes
 
 
 def load_model(spec: str, device: torch.device, frame_shift: int | None) -> StudyModel:
@@ -212,54 +210,17 @@ def load_model(spec: str, device: torch.device, frame_shift: int | None) -> Stud
 # ----------------------------------------------------------------------------- evaluation
 
 
-@torch.no_grad()
 def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
                    max_pairs: int = 0) -> dict[str, Any]:
-    """Metrics of one model on one level's sequences: ``{mode: {scale: metrics}}`` plus
-    ``pairs`` and (with PoseNet) ``posenet_rot_err_deg``."""
-    e = m.models
-    d = e.cfg.data
-    ds = sequence_windows(seqs, e.frames, e.gap, with_depth=True, image_size=e.image_size)
-    refs = [r for r in range(e.frames) if r != e.frames // 2]
-    per_window = len(refs)
-    if max_pairs and len(ds) * per_window > max_pairs:
-        keep = torch.linspace(0, len(ds) - 1, max(1, max_pairs // per_window)).round().long()
-        ds = torch.utils.data.Subset(ds, sorted(set(keep.tolist())))
-    accs = {(mode, s): MetricAccumulator() for mode in m.modes for s in SCALES}
-    rot_err, pairs = [], 0
-    for batch in eval_loader(ds, batch_size, 0):
-        batch = batch_to(batch, device)
-        imgs = images_to_float(batch.imgs)
-        b = torch.arange(len(batch.tgt), device=device)
-        tgt, K = batch.tgt, batch.K.float()
-        gt = batch.depth[b, tgt, 0]
-        T_gt = gt_relative_poses(batch.poses.double(), tgt)  # (B, N, 4, 4) T_i_t
-        for r in refs:
-            ref = torch.full_like(tgt, r)
-            disp = T_gt[b, ref, :3, 3].norm(dim=-1)
-            for mode in m.modes:
-                if mode == "posenet_stabilized":
-                    p = e.pose(batch, ref, False)
-                    out = p.depth
-                    if r == refs[0]:
-                        T_gt32 = gt_relative_poses(batch.poses.float(), tgt)
-                        rot_err.append(window_pose_errors(
-                            p.T_pred, T_gt32, p.others, batch.has_rotation,
-                            batch.has_translation)["rot_err"].cpu())
-                else:
-                    src = imgs[b, ref]
-                    if mode == "gt_stabilized":
-                        src, _ = G.rotation_warp(src, T_gt[b, ref, :3, :3].float(), K)
-                    out = e.depthnet.predict(torch.cat([src, imgs[b, tgt]], dim=1))
-                metrics = scaled_metrics(out.float(), gt, disp, d.nominal_displacement,
-                                         d.max_depth)
-                for s in SCALES:
-                    accs[mode, s].add(metrics[s])
-            pairs += len(tgt)
-    res: dict[str, Any] = {mode: {s: accs[mode, s].result() for s in SCALES} for mode in m.modes}
-    res["pairs"] = pairs
-    if rot_err:
-        res["posenet_rot_err_deg"] = math.degrees(float(torch.nanmean(torch.cat(rot_err))))
+    """Metrics of one model on one level's sequences (by
+    :func:`trainer.eval.windows.evaluate_windows`): ``{mode: {scale: metrics with ci95}}``
+    plus ``pairs`` and (with a pose network) ``posenet_rot_err_deg``."""
+    w = evaluate_windows(m.models, seqs, batch_size, device, max_pairs)
+    res: dict[str, Any] = {mode: {s: w.result(mode, s) for s in SCALES} for mode in m.modes}
+    res["pairs"] = w.pairs
+    pose = w.pose_errors_deg()
+    if pose:
+        res["posenet_rot_err_deg"] = pose["rot_err_deg"]
     return res
 
 

@@ -13,15 +13,18 @@ from pathlib import Path
 from typing import Any
 
 from ..metrics import METRIC_LABELS, METRIC_NAMES
+from .bootstrap import overlap_summary
 from .evaluate import write_json
 
 CSV_COLUMNS = ("checkpoint", "method", "train_level", "stabilization", "level", "level_deg_s",
                "scale", "pairs", "pair_gap", "images", "skipped_images", *METRIC_NAMES,
-               "posenet_rot_err_deg")
+               "posenet_rot_err_deg", "scenes",
+               *(f"{k}_ci95_{e}" for k in METRIC_NAMES for e in ("lo", "hi")))
 PLOT_FILE = "rotation_study.png"
 SCALE_TITLES = {"pose_scale": "pose scale (real displacement)",
                 "gt_scale": "GT scale (per-image median)"}
-_STYLES = {"unstabilized": "-", "gt_stabilized": "--", "posenet_stabilized": ":"}
+_STYLES = {"unstabilized": "-", "gt_stabilized": "--", "posenet_stabilized": ":",
+           "single_frame": "-."}
 
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
@@ -44,7 +47,16 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         w = csv.writer(f)
         w.writerow(CSV_COLUMNS)
         for r in rows:
-            w.writerow([_fmt(r.get(c)) for c in CSV_COLUMNS])
+            w.writerow([_fmt(r.get(c, _ci(r, c))) for c in CSV_COLUMNS])
+
+
+def _ci(row: dict[str, Any], column: str) -> float | None:
+    """``abs_rel_ci95_lo`` -> ``row["ci95"]["abs_rel"][0]`` (None when absent)."""
+    key, sep, end = column.rpartition("_ci95_")
+    ci = row.get("ci95") or {}
+    if not sep or key not in ci:
+        return None
+    return ci[key][0 if end == "lo" else 1]
 
 
 def _series(rows, scale: str):
@@ -59,7 +71,7 @@ def _series(rows, scale: str):
 def plot(path: Path, rows: list[dict[str, Any]]) -> None:
     """2 x 2 figure: Abs Rel and δ<1.25 (rows) under pose and GT scale (columns) against the
     rotation speed in rad/s (bottom axis) and deg/s (top axis); colour = checkpoint, line
-    style = stabilisation."""
+    style = stabilisation; error bars = 95 % bootstrap intervals over test scenes."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -73,9 +85,13 @@ def plot(path: Path, rows: list[dict[str, Any]]) -> None:
         for row, metric in enumerate(("abs_rel", "a1")):
             ax = axes[row, col]
             for (ck, mode), pts in _series(rows, scale).items():
-                ax.plot([p["level"] for p in pts], [p[metric] for p in pts], marker="o",
-                        color=colors[ck], linestyle=_STYLES.get(mode, "-"),
-                        label=f"{ck}, {mode.replace('_', ' ')}")
+                y = np.array([p[metric] for p in pts], dtype=float)
+                ci = np.array([(p.get("ci95") or {}).get(metric, [v, v])
+                               for p, v in zip(pts, y, strict=True)], dtype=float)
+                ax.errorbar([p["level"] for p in pts], y,
+                            yerr=np.abs(np.stack([y - ci[:, 0], ci[:, 1] - y])), marker="o",
+                            capsize=3, color=colors[ck], linestyle=_STYLES.get(mode, "-"),
+                            label=f"{ck}, {mode.replace('_', ' ')}")
             ax.set_ylabel("Abs Rel (mean |d - d*| / d*)" if metric == "abs_rel"
                           else "δ < 1.25 (fraction of pixels)")
             ax.set_xlabel("rotation speed |ω| (rad/s)")
@@ -89,6 +105,23 @@ def plot(path: Path, rows: list[dict[str, Any]]) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _cell(r: dict[str, Any]) -> str:
+    ci = (r.get("ci95") or {}).get("abs_rel")
+    band = f" [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else ""
+    return f"{r['abs_rel']:.3f}{band} / {r['a1']:.3f}"
+
+
+def _overlaps(rows, scale: str) -> list[str]:
+    out = []
+    for lv in sorted({r["level"] for r in rows}):
+        named = [(f"{r['checkpoint']} ({r['stabilization'].replace('_', ' ')})", r["ci95"])
+                 for r in rows if r["scale"] == scale and r["level"] == lv and r.get("ci95")]
+        lines = overlap_summary(named, "abs_rel")
+        if lines:
+            out += [f"At {lv:g} rad/s (Abs Rel):", *lines, ""]
+    return out
+
+
 def _table(rows, scale: str) -> list[str]:
     series = _series(rows, scale)
     levels = sorted({r["level"] for r in rows})
@@ -97,8 +130,7 @@ def _table(rows, scale: str) -> list[str]:
     lines = [head, "|" + "---|" * (2 + len(levels))]
     for (ck, mode), pts in series.items():
         by = {p["level"]: p for p in pts}
-        cells = [f"{by[lv]['abs_rel']:.3f} / {by[lv]['a1']:.3f}" if lv in by else ""
-                 for lv in levels]
+        cells = [_cell(by[lv]) if lv in by else "" for lv in levels]
         lines.append(f"| {ck} | {mode.replace('_', ' ')} | " + " | ".join(cells) + " |")
     return lines
 
@@ -136,7 +168,10 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
                 f"`{t['fit_args'] or '(none)'}`."]
     out += ["", "## Results", "", f"![Abs Rel and δ<1.25 against rotation speed]({PLOT_FILE})", ""]
     for scale in ("pose_scale", "gt_scale"):
-        out += [f"### {SCALE_TITLES[scale]}: Abs Rel / δ<1.25", "", *_table(rows, scale), ""]
+        out += [f"### {SCALE_TITLES[scale]}: Abs Rel [95 % interval] / δ<1.25", "",
+                *_table(rows, scale), "",
+                "Intervals: percentile bootstrap over the test scenes (1000 resamples, "
+                "`trainer.eval.bootstrap`).", "", *_overlaps(rows, scale)]
     rot = {(r["checkpoint"], r["level"]): r["posenet_rot_err_deg"] for r in rows
            if r.get("posenet_rot_err_deg") is not None}
     if rot:

@@ -18,8 +18,8 @@ A method is an object with::
     best_metric: str               # validation key, lower is better, decides RUN/best.pt
 
     build_models(cfg) -> dict[str, nn.Module]
-        Fresh models on CPU. MUST contain "depthnet" (a trainer.models.DepthNet): that is what
-        `stillbox-train eval` / `infer` load from a checkpoint of any method.
+        Fresh models on CPU, by name (the checkpoint's keys; e.g. "depthnet", "posenet").
+        Evaluation never reaches into them: it goes through ``eval_models``.
     train_datasets(cfg) -> (train_ds, val_ds)            # cfg.data.root: a folder on disk
     stream_datasets(cfg, spec) -> (train_ds, val_ds)     # cfg.data.root: "stream:..." (spec:
                                                          # trainer.data.streaming.StreamSpec;
@@ -43,7 +43,8 @@ A method is an object with::
     eval_models(state, cfg, device, frame_shift=None, posenet=False) -> EvalModels
         A checkpoint (trainer.checkpoint.load_checkpoint's dict, its RunConfig) ready for
         evaluation on ``device`` (see :class:`EvalModels`); with ``posenet``, also the
-        checkpoint's pose network when it has one.
+        checkpoint's pose network when it has one (a method whose depth needs its pose
+        network for any scale, like SfMLearner's P scale, loads it anyway).
 """
 
 from __future__ import annotations
@@ -65,46 +66,69 @@ if TYPE_CHECKING:  # annotations only: importing these here would make circles
 METHODS: dict[str, str] = {
     "supervised": "trainer.methods.supervised:SupervisedMethod",
     "unsupervised": "trainer.methods.unsupervised:UnsupervisedMethod",
+    "sfmlearner": "trainer.methods.sfmlearner:SfMLearnerMethod",
 }
 #: what a run config without a ``method`` key, and ``fit`` without ``--method``, train
 DEFAULT_METHOD = "supervised"
 
 
-class PosePrediction(NamedTuple):
-    """What a pose network gives evaluation for a batch of windows (``SequenceBatch``).
+#: How an evaluation window's depth is predicted (``EvalModels.predict``'s ``mode``):
+#: ``unstabilized`` DepthNet(I_r, I_t); ``gt_stabilized`` DepthNet(I_r warped by the GT rotation
+#: K R_r_t K^-1, I_t); ``posenet_stabilized`` the same with the pose network's rotation;
+#: ``single_frame`` a monocular network's depth of I_t alone (SfMLearner), scaled by its pose
+#: network's |t_r_t| (the "P" scale) or by the GT median.
+MODES = ("unstabilized", "gt_stabilized", "posenet_stabilized", "single_frame")
 
-    depth: ``(B, H, W) float32`` DepthNet's output at image size, nominal-displacement metres,
-        for the pair (reference stabilised by the pose net's or the GT rotation, target).
-    T_pred: ``(B, N, 4, 4) float32`` the pose net's ``T_i_t`` (target-frame points into frame
-        i; translation scale unknown).
-    others: ``(B, N-1) int64`` window positions ``i != t``.
+
+class DepthPrediction(NamedTuple):
+    """What a checkpoint predicts for the target of a batch of windows (``SequenceBatch``)
+    with a given reference.
+
+    depth: ``(B, H, W) float32`` at image size, in the network's output units.
+    output_displacement: what those units correspond to, for
+        :func:`trainer.metrics.scaled_metrics` (metric depth = depth · d / output_displacement
+        with d the real displacement between the reference and the target): a float (DepthNet:
+        D0, the nominal displacement), or ``(B,)`` (a monocular network: its pose network's
+        ``|t_r_t|``, "true over predicted displacement").
+    T_pred: ``(B, N, 4, 4) float32`` the pose network's ``T_i_t`` (target-frame points into
+        frame i; translation scale unknown), or None when this mode runs no pose network.
+    others: ``(B, N-1) int64`` window positions ``i != t`` (with ``T_pred``), or None.
     """
 
     depth: torch.Tensor
-    T_pred: torch.Tensor
-    others: torch.Tensor
+    output_displacement: float | torch.Tensor
+    T_pred: torch.Tensor | None = None
+    others: torch.Tensor | None = None
 
 
 @dataclass
 class EvalModels:
     """A checkpoint of any method, ready for evaluation (models in eval mode on the device).
 
-    depthnet: the DepthNet (every method has one); ``stabilize``: whether it was trained on
-    pairs whose first frame is warped by the (GT) rotation, i.e. what ``eval --stabilize
-    auto`` uses. Evaluation windows (the study, the PoseNet evaluation): ``frames`` frames
-    ``gap`` apart, target = the middle frame, resized to ``image_size`` ``(H, W)`` (None = as
-    stored). ``pose(batch, ref (B,) int64, gt_stabilize) -> PosePrediction``: present when a
-    pose network was asked for and the checkpoint has one; ``pose_rotation``: whether that
-    network predicts rotation (so its rotation can stabilise)."""
+    Windows (the study, ``study compare``, the pose table of ``eval``): ``predict(batch, ref,
+    mode) -> DepthPrediction`` for a :class:`trainer.data.sequences.SequenceBatch` on the
+    device, ``ref (B,) int64`` window positions and a ``mode`` of :data:`MODES` among
+    ``modes`` (the first is the method's own way; ``pose_modes`` are those that run the pose
+    network and return its ``T_pred``). It needs windows of ``frames`` frames ``gap`` apart,
+    target = the middle frame, resized to ``image_size`` ``(H, W)`` (None = as stored), unless
+    ``any_window`` (it reads only the target and the reference frames: any window will do).
+
+    Pairs (``eval``'s pair table, ``infer``): ``pair(x (B, 6, H, W) float [0, 1]) -> (B, H, W)``
+    the depth of the second frame for the nominal displacement D0 (DepthNet's ``predict``), and
+    ``stabilize``: whether the first frame is warped by the GT rotation in training (what
+    ``eval --stabilize auto`` does). None for a method without a pair network (SfMLearner):
+    ``eval`` and ``infer`` then use ``predict`` on windows."""
 
     cfg: RunConfig
-    depthnet: nn.Module
-    stabilize: bool
+    predict: Callable[..., DepthPrediction]
+    modes: tuple[str, ...]
     frames: int
     gap: int
     image_size: tuple[int, int] | None = None
-    pose: Callable[..., PosePrediction] | None = None
-    pose_rotation: bool = False
+    any_window: bool = False
+    pose_modes: tuple[str, ...] = ()
+    pair: Callable[[torch.Tensor], torch.Tensor] | None = None
+    stabilize: bool = False
 
 
 class Method(Protocol):

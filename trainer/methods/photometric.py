@@ -1,9 +1,13 @@
-"""Photometric and smoothness losses of the unsupervised method (DESIGN §5).
+"""Photometric and smoothness losses of the photometric methods (unsupervised, SfMLearner;
+DESIGN §5).
 
 Images are ``(B, C, H, W)`` with values in ``[0, 1]`` (the SSIM constants assume a dynamic
-range of 1); depth ``(B, 1, h, w)`` positive; masks ``(B, 1, H, W)`` bool. All functions are
-pure, differentiable and dtype-agnostic; each returns a scalar tensor for one scale (the caller
-applies the multi-scale weights ``2^-s``).
+range of 1); depth ``(B, 1, h, w)`` positive; masks ``(B, 1, H, W)`` bool; per-pixel weights
+(SfMLearner's explainability masks) ``(B, 1, H, W)`` in ``[0, 1]``. All functions are pure,
+differentiable and dtype-agnostic; each returns a scalar tensor (or ``(B,)``) for one scale (the
+caller applies the multi-scale weights). :func:`warped_photometric` is THE multi-view
+reconstruction term: every source frame warped into the target with
+:func:`trainer.geometry.inverse_warp`, in one batched call.
 """
 
 from __future__ import annotations
@@ -12,6 +16,8 @@ import math
 
 import torch
 import torch.nn.functional as F
+
+from .. import geometry as G
 
 _C1 = 0.01**2
 _C2 = 0.03**2
@@ -62,18 +68,64 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor, per_sample: bool = False) 
 
 def photometric_loss(warped: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
                      alpha: float = 0.075, window: int = 3,
-                     per_sample: bool = False) -> torch.Tensor:
+                     per_sample: bool = False, weight: torch.Tensor | None = None) -> torch.Tensor:
     """The paper's ``‖Î − I_t‖₁ − α·SSIM(Î, I_t)`` averaged over valid pixels: a scalar, or
     ``(B,)`` with ``per_sample``.
 
     The L1 term is the channel-mean absolute difference over ``valid``; the SSIM term is taken
     over valid pixels whose whole SSIM window is valid (no zero padding of the warp leaks into
-    it). With no valid pixel the result is 0 (still differentiable). Can be negative."""
-    l1 = _masked_mean((warped - target).abs().mean(1, keepdim=True), valid, per_sample)
+    it). ``weight (B, 1, H, W)`` (e.g. SfMLearner's explainability mask) multiplies both
+    per-pixel terms; the mean still divides by the number of valid pixels, so a weight of 0
+    removes a pixel's error without raising the others'. With no valid pixel the result is 0
+    (still differentiable). Can be negative."""
+    err = (warped - target).abs().mean(1, keepdim=True)
+    if weight is not None:
+        err = err * weight
+    l1 = _masked_mean(err, valid, per_sample)
     if alpha == 0:
         return l1
     s = ssim(warped, target, window).mean(1, keepdim=True)
+    if weight is not None:
+        s = s * weight
     return l1 - alpha * _masked_mean(s, _erode(valid, window), per_sample)
+
+
+def warped_photometric(tgt: torch.Tensor, srcs: torch.Tensor, depth: torch.Tensor,
+                       T_src_tgt: torch.Tensor, K: torch.Tensor, alpha: float,
+                       upsample_depth: bool = True,
+                       weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Per-sample ``Σ_j photometric_loss(warp(src_j), I_t)`` at one depth scale: ``(B,)``.
+
+    tgt: ``(B, 3, H, W)`` target image in [0, 1]; srcs: ``(B, J, 3, H, W)`` source frames;
+    depth: ``(B, 1, h, w)`` the target's z-depth at this scale (any units consistent with the
+    translations); T_src_tgt: ``(B, J, 4, 4)`` target-frame points into source j; K:
+    ``(B, 3, 3)`` of the full-size images. ``upsample_depth``: warp at ``(H, W)`` with the depth
+    bilinearly upsampled; else area-downsample the images and scale K to ``(h, w)`` (the public
+    SfMLearner / 2018 code). weight: ``(B, J, 1, h', w')`` per-source pixel weights (resized
+    bilinearly to the working size when needed), or None. The J sources are warped in one
+    batched :func:`trainer.geometry.inverse_warp` call."""
+    B, J, _, H, W = srcs.shape
+    h, w = depth.shape[-2:]
+    if upsample_depth:
+        d = F.interpolate(depth, (H, W), mode="bilinear", align_corners=False) \
+            if (h, w) != (H, W) else depth
+        K_s, t, src = K, tgt, srcs.flatten(0, 1)
+    else:
+        d, K_s = depth, G.scale_intrinsics(K, w / W, h / H)
+        t = _resize_image(tgt, (h, w))
+        src = _resize_image(srcs.flatten(0, 1), (h, w))
+    size = d.shape[-2:]
+    src = src.view(B, J, *src.shape[1:]).transpose(0, 1).flatten(0, 1)  # (J*B, ...), j-major
+    T = T_src_tgt.transpose(0, 1).flatten(0, 1)
+    rep = (J, 1, 1, 1)
+    warped, valid = G.inverse_warp(src, d.repeat(rep), T, K_s.repeat(J, 1, 1))
+    wt = None
+    if weight is not None:
+        wt = weight.transpose(0, 1).flatten(0, 1)
+        if tuple(wt.shape[-2:]) != tuple(size):
+            wt = F.interpolate(wt, size, mode="bilinear", align_corners=False)
+    per = photometric_loss(warped, t.repeat(rep), valid, alpha, per_sample=True, weight=wt)
+    return per.view(J, B).sum(0)
 
 
 # ----------------------------------------------------------------------------- smoothness
@@ -136,6 +188,24 @@ def edge_aware_disparity_smoothness(depth: torch.Tensor, img: torch.Tensor,
         d2 = disp[..., 2:] - 2 * disp[..., 1:-1] + disp[..., :-2]
         g = torch.exp(-((im[..., 2:] - im[..., :-2]).abs() / kappa) ** 2)
         loss = loss + (d2 * g).pow(2).mean()
+    return loss
+
+
+def second_order_smoothness(x: torch.Tensor) -> torch.Tensor:
+    """SfMLearner's smoothness (Zhou et al. 2017): mean absolute second differences of ``x
+    (B, 1, h, w)`` (the disparity, or the depth), ``|∂xx| + |∂xy| + |∂yx| + |∂yy|``, each
+    averaged over the pixels where it is defined (forward differences; no image weight). A
+    scalar; affine maps cost exactly 0; maps under 3 pixels along an axis give 0 on it."""
+    def grad(p):
+        return p[..., :, 1:] - p[..., :, :-1], p[..., 1:, :] - p[..., :-1, :]
+
+    dx, dy = grad(x)
+    dxx, dxy = grad(dx)
+    dyx, dyy = grad(dy)
+    loss = x.sum() * 0.0  # keeps the graph (and DDP) happy when every term is empty
+    for d in (dxx, dxy, dyx, dyy):
+        if d.numel():
+            loss = loss + d.abs().mean()
     return loss
 
 

@@ -25,6 +25,7 @@ from ..data.streaming import PairChunk, open_stream
 from ..metrics import scaled_metrics
 from ..models import build_depthnet
 from . import EvalModels
+from .depthnet_eval import DEPTHNET_MODES, depthnet_predictor
 from .losses import LOSS_WEIGHTS_2017, SUPERVISED_LOSSES, supervised_loss
 
 
@@ -110,13 +111,17 @@ class SupervisedMethod:
 
     def eval_models(self, state, cfg: RunConfig, device, frame_shift: int | None = None,
                     posenet: bool = False) -> EvalModels:
-        """DepthNet alone (no pose network), fed as in training (``options.stabilize``);
-        evaluation pairs are windows of two frames ``frame_shift`` apart (default: the run's
-        ``data.frame_shift``)."""
+        """DepthNet alone (no pose network), fed as in training (``options.stabilize``: its
+        own mode is ``gt_stabilized`` then, else ``unstabilized``); evaluation pairs are
+        windows of two frames ``frame_shift`` apart (default: the run's ``data.frame_shift``),
+        but any window works (it reads the target and the reference only)."""
         net = build_depthnet(cfg.model)
         load_models(state, {"depthnet": net}, only=("depthnet",))
-        return EvalModels(cfg, net.to(device).eval(), stabilize=cfg.options.stabilize,
-                          frames=2, gap=int(frame_shift or cfg.data.frame_shift))
+        net = net.to(device).eval()
+        modes = DEPTHNET_MODES[::-1] if cfg.options.stabilize else DEPTHNET_MODES
+        return EvalModels(cfg, depthnet_predictor(net, cfg.data.nominal_displacement), modes,
+                          frames=2, gap=int(frame_shift or cfg.data.frame_shift),
+                          any_window=True, pair=net.predict, stabilize=cfg.options.stabilize)
 
 
 def visualize_pair(depthnet: nn.Module, batch: PairBatch, stabilize: bool) -> dict[str, np.ndarray]:

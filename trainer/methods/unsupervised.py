@@ -37,12 +37,13 @@ from ..geometry import gt_relative_poses
 from ..metrics import scaled_metrics, window_pose_errors
 from ..models import build_depthnet
 from ..models.posenet import PoseNet, pose_matrices, relative_to_target
-from . import EvalModels, PosePrediction
+from . import DepthPrediction, EvalModels
+from .depthnet_eval import DEPTHNET_MODES, depthnet_predictor
 from .photometric import (
     SMOOTHNESS,
     edge_aware_disparity_smoothness,
     laplacian_smoothness,
-    photometric_loss,
+    warped_photometric,
 )
 
 
@@ -223,25 +224,13 @@ def _reconstruction_losses(f: Forward, imgs: torch.Tensor, K: torch.Tensor,
     """``(total, photo_per_scale, smooth_per_scale)`` with ``total = Σ_s 2^-s (L_p + λ L_g)``
     and ``L_p = Σ_{i≠t}`` (per-sample photometric loss over valid pixels, batch-averaged unless
     ``per_sample``). The N-1 source frames are warped in one batched call."""
-    B, N, _, H, W = imgs.shape
-    J = N - 1
+    B = imgs.shape[0]
     b = torch.arange(B, device=imgs.device)[:, None]
-    src_full = imgs[b, f.others].transpose(0, 1).flatten(0, 1)  # (J*B, 3, H, W), j-major
-    T_src = f.T_warp[b, f.others].transpose(0, 1).flatten(0, 1)  # (J*B, 4, 4)
+    srcs = imgs[b, f.others]  # (B, N-1, 3, H, W)
+    T_src = f.T_warp[b, f.others]  # (B, N-1, 4, 4)
     total, photos, smooths = 0.0, [], []
     for s, d in enumerate(f.depths[: o.num_scales]):
-        h, w = d.shape[-2:]
-        if o.upsample_depth:
-            d_s = F.interpolate(d, (H, W), mode="bilinear", align_corners=False)
-            K_s, tgt, src = K, f.tgt_img, src_full
-        else:
-            d_s, K_s = d, G.scale_intrinsics(K, w / W, h / H)
-            tgt = F.interpolate(f.tgt_img, (h, w), mode="area")
-            src = F.interpolate(src_full, (h, w), mode="area")
-        rep = (J, 1, 1, 1)
-        warped, valid = G.inverse_warp(src, d_s.repeat(rep), T_src, K_s.repeat(J, 1, 1))
-        per = photometric_loss(warped, tgt.repeat(rep), valid, o.ssim_alpha, per_sample=True)
-        L_p = per.view(J, B).sum(0)
+        L_p = warped_photometric(f.tgt_img, srcs, d, T_src, K, o.ssim_alpha, o.upsample_depth)
         if not per_sample:
             L_p = L_p.mean()
         if o.smoothness == "edge_aware_disparity":
@@ -367,29 +356,38 @@ class UnsupervisedMethod:
 
     def eval_models(self, state, cfg: RunConfig, device, frame_shift=None,
                     posenet: bool = False) -> EvalModels:
-        """DepthNet (evaluated on GT-stabilised pairs: it was trained on stabilised
-        references) and, with ``posenet`` and a checkpoint that has one, PoseNet; windows of
-        the run's ``seq_length`` / ``frame_gap`` / image size. ``pose`` runs :func:`forward`
-        with the rotation and translation supervision off (they change the warp only, not ζ
-        nor PoseNet's poses)."""
+        """DepthNet (its own mode: ``gt_stabilized`` with ``--supervise-rotation``, else
+        ``posenet_stabilized`` when PoseNet is loaded; ``eval``'s pair table GT-stabilises: it
+        was trained on stabilised references) and, with ``posenet`` and a checkpoint that has
+        one, PoseNet (``posenet_stabilized``: :func:`forward` with the rotation and
+        translation supervision off, which change the warp only, not ζ nor PoseNet's poses);
+        windows of the run's ``seq_length`` / ``frame_gap`` / image size."""
         o = cfg.options
         with_pose = posenet and "posenet" in state["models"]
         models = build_models(cfg) if with_pose else {"depthnet": build_depthnet(cfg.model)}
         load_models(state, models, only=("depthnet", "posenet") if with_pose else ("depthnet",))
         for m in models.values():
             m.to(device).eval()
-        pose = None
+        D0 = cfg.data.nominal_displacement
+        posenet_depth, modes, pose_modes = None, DEPTHNET_MODES, ()
         if with_pose:
             plain = dataclasses.replace(o, supervise_rotation=False, supervise_translation=False)
-            D0 = cfg.data.nominal_displacement
 
-            def pose(batch: SequenceBatch, ref: torch.Tensor, gt_stabilize: bool):
-                f = forward(models, batch, plain, D0, ref=ref, gt_stabilize=gt_stabilize)
+            @torch.no_grad()
+            def posenet_depth(batch: SequenceBatch, ref: torch.Tensor) -> DepthPrediction:
+                f = forward(models, batch, plain, D0, ref=ref, gt_stabilize=False)
                 size = batch.imgs.shape[-2:]
                 depth = F.interpolate(f.depths[0], size, mode="bilinear",
                                       align_corners=False)[:, 0]
-                return PosePrediction(depth, f.T_pred, f.others)
+                return DepthPrediction(depth, D0, f.T_pred, f.others)
 
-        return EvalModels(cfg, models["depthnet"], stabilize=True, frames=o.seq_length,
-                          gap=o.frame_gap, image_size=o.image_size, pose=pose,
-                          pose_rotation=o.posenet_rotation)
+            pose_modes = ("posenet_stabilized",)
+            if o.posenet_rotation:  # a translation-only PoseNet cannot stabilise
+                modes = modes + pose_modes
+        own = "gt_stabilized" if o.supervise_rotation or "posenet_stabilized" not in modes \
+            else "posenet_stabilized"
+        modes = (own,) + tuple(m for m in modes if m != own)
+        return EvalModels(cfg, depthnet_predictor(models["depthnet"], D0, posenet_depth), modes,
+                          frames=o.seq_length, gap=o.frame_gap, image_size=o.image_size,
+                          pose_modes=pose_modes, pair=models["depthnet"].predict,
+                          stabilize=True)
