@@ -310,13 +310,18 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> int:
-    """``stillbox-train study rotation ...`` (``argv`` after ``study``)."""
+    """``stillbox-train study rotation|compare ...`` (``argv`` after ``study``)."""
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: stillbox-train study rotation --checkpoint CKPT ... --out DIR "
-              "(study rotation --help)")
+              "(study rotation --help)\n       stillbox-train study compare --out DIR ... "
+              "(study compare --help)")
         return 0 if argv else 2
+    if argv[0] == "compare":
+        from .compare import main as compare_main
+
+        return compare_main(argv[1:])
     if argv[0] != "rotation":
-        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation")
+        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation, compare")
     a = parse_args(argv[1:])
     run_study(a)
     print(f"wrote {Path(a.out) / 'report.md'} (results.csv, results.json, rotation_study.png)")

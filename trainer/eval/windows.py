@@ -59,16 +59,18 @@ class WindowEval:
 @torch.no_grad()
 def evaluate_windows(e: EvalModels, seqs, batch_size: int, device: torch.device,
                      max_pairs: int = 0, modes: tuple[str, ...] | None = None,
-                     workers: int = 0) -> WindowEval:
+                     workers: int = 0, frames: int | None = None) -> WindowEval:
     """Score ``e`` on every window of ``seqs`` (a list of sequences, as
     :func:`trainer.data.streaming.sequence_windows` takes, or a ready windows dataset) in each
     of ``modes`` (default: all of ``e.modes``). ``max_pairs``: about this many (target,
-    reference) pairs, windows spread evenly (0 = all)."""
+    reference) pairs, windows spread evenly (0 = all). ``frames``: the window length of a
+    given dataset when it is not ``e.frames`` (a checkpoint with ``any_window``)."""
     modes = tuple(e.modes if modes is None else modes)
     d = e.cfg.data
     ds = seqs if isinstance(seqs, torch.utils.data.Dataset) else sequence_windows(
         seqs, e.frames, e.gap, with_depth=True, image_size=e.image_size)
-    refs = [r for r in range(e.frames) if r != e.frames // 2]
+    n = int(frames or e.frames)
+    refs = [r for r in range(n) if r != n // 2]
     if max_pairs and len(ds) * len(refs) > max_pairs:
         keep = torch.linspace(0, len(ds) - 1, max(1, max_pairs // len(refs))).round().long()
         ds = torch.utils.data.Subset(ds, sorted(set(keep.tolist())))

@@ -1,0 +1,140 @@
+"""Outputs of ``study compare`` (:mod:`trainer.eval.compare`): CSV, JSON, PNG and the Markdown
+table in the paper's layout with the paper's numbers beside ours.
+
+Rows are flat dicts, one per (row, scale): every metric of :data:`trainer.metrics.METRIC_NAMES`,
+``ci95 {metric: [low, high]}`` (bootstrap over test scenes), ``paper`` (the paper's numbers, or
+None where the paper has no such row) and ``in_paper_table``.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+from ..metrics import METRIC_NAMES
+from .bootstrap import overlap_summary
+from .evaluate import write_json
+from .study_report import _ci, _fmt
+
+PAPER_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
+HEADS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
+CSV_COLUMNS = ("row", "method", "scale", "supervision", "in_paper_table", "trained", "mode",
+               "pairs", "images", "skipped_images", "scenes", *METRIC_NAMES,
+               *(f"{k}_ci95_{e}" for k in METRIC_NAMES for e in ("lo", "hi")),
+               *(f"paper_{k}" for k in PAPER_METRICS), "posenet_rot_err_deg", "checkpoint")
+PLOT_FILE = "compare.png"
+
+
+def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    write_json(out / "results.json", results)
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for r in rows:
+            paper = r.get("paper") or {}
+            w.writerow([_fmt(paper.get(c[6:]) if c.startswith("paper_") else
+                             r.get(c, _ci(r, c))) for c in CSV_COLUMNS])
+    plot(out / PLOT_FILE, rows)
+    (out / "compare.md").write_text(report_markdown(results, rows))
+
+
+def _name(r: dict[str, Any]) -> str:
+    sup = "" if r["supervision"] == "–" else f", {r['supervision']}"
+    return f"{r['method']} ({r['scale']}{sup})"
+
+
+def plot(path: Path, rows: list[dict[str, Any]]) -> None:
+    """Abs Rel and δ<1.25 of the paper-table rows: ours as bars with 95 % intervals, the
+    paper's as black diamonds."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    shown = [r for r in rows if r["in_paper_table"]]
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    x = np.arange(len(shown))
+    for ax, metric, title in ((axes[0], "abs_rel", "Abs Rel (lower is better)"),
+                              (axes[1], "a1", "δ < 1.25 (higher is better)")):
+        y = np.array([r[metric] for r in shown], dtype=float)
+        ci = np.array([(r.get("ci95") or {}).get(metric, [v, v]) for r, v in zip(shown, y,
+                                                                                  strict=True)],
+                      dtype=float).reshape(len(shown), 2)
+        ax.bar(x, y, color=[f"C{i % 10}" for i in range(len(shown))], alpha=0.8, label="ours")
+        ax.errorbar(x, y, yerr=np.abs(np.stack([y - ci[:, 0], ci[:, 1] - y])), fmt="none",
+                    ecolor="k", capsize=4, label="ours, 95 % interval (scenes)")
+        py = [((r.get("paper") or {}).get(metric, np.nan)) for r in shown]
+        ax.plot(x, py, "kD", label="paper")
+        ax.set_xticks(x, [_name(r) for r in shown], rotation=25, ha="right", fontsize="small")
+        ax.set_title(title)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize="small")
+    fig.savefig(path, dpi=110)
+
+
+def _cells(values: dict[str, float] | None) -> str:
+    if not values:
+        return " | ".join("" for _ in PAPER_METRICS)
+    return " | ".join(f"{values[k]:.4f}" for k in PAPER_METRICS)
+
+
+def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    s = results["setup"]
+    b = s["budget"]
+    data = s["data"]
+    shown = [r for r in rows if r["in_paper_table"]]
+    head = "| method | scale | supervision | source | " + " | ".join(HEADS) + " |"
+    out = ["# Still Box comparison (the seed paper's table)", "",
+           "Every model trained with the same budget on the same training scenes and tested "
+           "on the same held-out scenes, windows and pixels (`stillbox-train study compare`).",
+           "", "## Budget and data", "",
+           f"- Budget per row: {b['steps']} optimiser steps, batch {b['batch_size']}, "
+           f"{b['resolution']} x {b['resolution']} px, frame gap {b['frame_gap']}, "
+           f"{b['seq_length']}-frame windows; extra fit flags `{b['fit_args'] or '(none)'}`. "
+           "The paper: full training on 1500 scenes (20 frames), 100 test scenes, no "
+           "pretraining.",
+           f"- Training data: {_data_line(data.get('train'))}",
+           f"- Test data: {_data_line(data.get('test'))}",
+           f"- Given checkpoints: {s['given'] or 'none'}; device {s['device']}.",
+           "- Scales: P = DepthNet output × true displacement / 0.3 m; for Zhou et al., "
+           "output × true displacement / PoseNet's displacement. GT = per-image median ratio.",
+           "", "## Table (paper's layout: ours, then the paper's numbers)", "", head,
+           "|---|---|---|---|" + "---:|" * len(HEADS)]
+    for r in shown:
+        out.append(f"| {r['method']} | {r['scale']} | {r['supervision']} | ours | "
+                   f"{_cells(r)} |")
+        out.append(f"| {r['method']} | {r['scale']} | {r['supervision']} | paper | "
+                   f"{_cells(r.get('paper'))} |")
+    out += ["", f"![Abs Rel and δ<1.25, ours with 95 % intervals, paper as diamonds]"
+                f"({PLOT_FILE})", "", "## Ours with 95 % intervals (bootstrap over test scenes)",
+            "", "| method | scale | supervision | test pairs | scenes | Abs Rel [95 %] | "
+                "δ<1.25 [95 %] | PoseNet rot. err (deg) |", "|---|---|---|---:|---:|---|---|---:|"]
+    for r in rows:
+        ci = r.get("ci95") or {}
+        rot = r.get("posenet_rot_err_deg")
+        out.append(f"| {r['method']} | {r['scale']} | {r['supervision']} | {r['pairs']} | "
+                   f"{r.get('scenes', '')} | {_band(r, ci, 'abs_rel')} | {_band(r, ci, 'a1')} "
+                   f"| {'' if rot is None else f'{rot:.3f}'} |")
+    out += ["", "Overlap of the Abs Rel intervals (rows of the paper's table):", "",
+            *overlap_summary([(_name(r), r["ci95"]) for r in shown if r.get("ci95")]),
+            "", "Full numbers: `results.csv`, `results.json`. Reproduce: "
+            "`stillbox-train study compare` with `study_config.json`'s arguments.", ""]
+    return "\n".join(out)
+
+
+def _band(r: dict[str, Any], ci: dict[str, list[float]], k: str) -> str:
+    lo, hi = ci.get(k, [float("nan")] * 2)
+    return f"{r[k]:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def _data_line(info: dict[str, Any] | None) -> str:
+    if not info:
+        return "none (every row given)"
+    if "generated" in info:
+        g = info["generated"]
+        t = g["trajectory"]
+        return (f"generated, preset config with seed {g['seed']}, {g['num_scenes']} scenes of "
+                f"{t['num_frames']} frames, rotation {t['rotation']}")
+    return f"`{info['root']}`" + (f" split {info['split']}" if info.get("split") else "")
