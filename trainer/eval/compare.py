@@ -228,6 +228,14 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def _scenes_hash(root, split: str | None) -> str:
+    """sha256 over the test shards' metadata.json (written once per shard, never rewritten)."""
+    h = hashlib.sha256()
+    for shard in root.shards(split):
+        h.update(shard.encode() + b"\0" + (root.path / shard / "metadata.json").read_bytes())
+    return h.hexdigest()
+
+
 def load_row(a: argparse.Namespace, key: str, ckpt: Path | str, device):
     """Row ``key``'s checkpoint ready for evaluation; ConfigError when it is of another method
     or needs other test windows than ``--seq-length`` / ``--frame-gap``."""
@@ -250,9 +258,9 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
     from .windows import evaluate_windows
 
     m = load_row(a, key, ckpt, device)
+    root = open_resolution_root(test)
     ident = {"sha256": _sha256(ckpt), "test": str(test.resolve()), "split": split,
-             "test_index": _sha256(test.parent / "dataset.json")
-             if (test.parent / "dataset.json").is_file() else None,
+             "test_scenes": _scenes_hash(root, split),
              "windows": [a.seq_length, a.frame_gap], "max_pairs": a.max_pairs,
              "mode": m.modes[0]}
     cache = out / "eval" / f"{key}.json"
@@ -260,7 +268,7 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
         saved = json.loads(cache.read_text())
         if saved.get("ident") == ident:
             return saved["result"]
-    seqs = open_resolution_root(test).sequences(split)
+    seqs = root.sequences(split)
     ds = sequence_windows(seqs, a.seq_length, a.frame_gap, with_depth=True,
                           image_size=m.image_size)
     w = evaluate_windows(m, ds, a.eval_batch_size, device, a.max_pairs, modes=(m.modes[0],),
