@@ -130,6 +130,10 @@ def cmd_export_weights(argv: list[str]) -> int:
 
 
 def cmd_study(argv: list[str]) -> int:
+    if argv and argv[0] == "compare":  # the paper's table (docs/compare.md)
+        from .eval.compare import main as compare_main
+
+        return compare_main(argv[1:])
     from .eval.study import main as study_main  # study rotation ... (docs/studies.md)
 
     return study_main(argv)

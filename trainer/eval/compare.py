@@ -57,10 +57,14 @@ class Row:
     fit_args: tuple[str, ...]
     scales: tuple[str, ...]
     supervision: str
+    #: the method's `fit` flag for the frame gap G; whether it takes --seq-length (windows)
+    gap_flag: str = "--frame-gap"
+    windows: bool = True
 
 
 ROWS: dict[str, Row] = {
-    "depthnet": Row("DepthNet (Pinard 2017)", "supervised", ("--stabilize",), ("P",), "D + O"),
+    "depthnet": Row("DepthNet (Pinard 2017)", "supervised", ("--stabilize",), ("P",), "D + O",
+                    gap_flag="--frame-shift", windows=False),
     "sfmlearner": Row("Zhou et al.", "sfmlearner", (), ("GT", "P"), "–"),
     "unsupervised": Row("ours", "unsupervised", (), ("P",), "–"),
     "unsupervised_o": Row("ours", "unsupervised", ("--supervise-rotation",), ("P",), "O"),
@@ -190,8 +194,8 @@ def datasets(a: argparse.Namespace, out: Path) -> tuple[Path | None, Path, str |
 def fit_argv(a: argparse.Namespace, key: str, train: Path, run: Path) -> list[str]:
     """The `fit` command line of one row (the shared budget + the row's own flags)."""
     row = ROWS[key]
-    gap = ["--frame-shift", str(a.frame_gap)] if row.method == "supervised" else \
-        ["--frame-gap", str(a.frame_gap), "--seq-length", str(a.seq_length)]
+    gap = [row.gap_flag, str(a.frame_gap)] + (["--seq-length", str(a.seq_length)]
+                                              if row.windows else [])
     return ["--out", str(run), "--data", str(train), "--method", row.method,
             "--max-steps", str(a.steps), "--batch-size", str(a.batch_size),
             "--device", a.device, *gap, *row.fit_args, *shlex.split(a.fit_args)]

@@ -316,11 +316,7 @@ def main(argv: list[str]) -> int:
               "(study rotation --help)\n       stillbox-train study compare --out DIR ... "
               "(study compare --help)")
         return 0 if argv else 2
-    if argv[0] == "compare":
-        from .compare import main as compare_main
-
-        return compare_main(argv[1:])
-    if argv[0] != "rotation":
+    if argv[0] != "rotation":  # `study compare` is dispatched by trainer.cli
         raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation, compare")
     a = parse_args(argv[1:])
     run_study(a)
