@@ -49,7 +49,8 @@ def sfm_ckpt(tmp_path_factory, box_root):
 def test_model_shapes_and_output_range():
     torch.manual_seed(0)
     net = DispNet()
-    disps = net(torch.rand(2, 3, 64, 96))
+    with torch.no_grad():
+        disps = net(torch.rand(2, 3, 64, 96))
     assert [tuple(d.shape) for d in disps] == [(2, 1, 64 // 2**s, 96 // 2**s) for s in range(4)]
     for d in disps:  # bounded sigmoid: 10 * sigmoid + 0.01
         assert float(d.min()) > 0.01 and float(d.max()) < 10.01
@@ -60,7 +61,8 @@ def test_model_shapes_and_output_range():
     depth = net.predict(torch.rand(1, 3, 64, 64))
     assert depth.shape == (1, 64, 64) and torch.allclose(depth, torch.full_like(depth, 1 / 10.01))
     pe = PoseExpNet(5, exp=True)
-    masks, vec = pe(torch.rand(2, 3, 64, 64), torch.rand(2, 4, 3, 64, 64))
+    with torch.no_grad():
+        masks, vec = pe(torch.rand(2, 3, 64, 64), torch.rand(2, 4, 3, 64, 64))
     assert vec.shape == (2, 4, 6)
     assert [tuple(m.shape) for m in masks] == [(2, 4, 64 // 2**s, 64 // 2**s) for s in range(4)]
     assert all(float(m.min()) > 0 and float(m.max()) < 1 for m in masks)
