@@ -116,9 +116,11 @@ def _worker_state(job: ShardJob, device_index: int | None):
 
         from .config import GeneratorConfig
         from .factories import make_bank, make_renderer
+        from .texture_cache import SUBDIR
+        from .writer import STATE_DIR
 
         cfg = GeneratorConfig.from_dict(json.loads(job.cfg_json))
-        bank = make_bank(cfg)
+        bank = make_bank(cfg, cache_dir=Path(job.out) / STATE_DIR / SUBDIR)
         _WORKER.update(key=key, cfg=cfg, bank=bank,
                        renderer=make_renderer(job.renderer_kind, cfg, bank, device_index))
     return _WORKER["cfg"], _WORKER["bank"], _WORKER["renderer"]

@@ -13,15 +13,17 @@ from .config import GeneratorConfig
 RENDERERS = ("pyrender", "fake")
 
 
-def make_bank(cfg: GeneratorConfig):
+def make_bank(cfg: GeneratorConfig, cache_dir=None):
     """The :class:`stillbox_gen.textures.TextureBank` of ``cfg``: the user's photos only with
     ``output.textures_dir`` (like the original: photos, no procedural textures), else the
-    bundled bank."""
+    bundled bank. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`; a run passes
+    ``<out>/.stillbox/textures``), None for none."""
     from .textures import TextureBank
 
     if cfg.output.textures_dir:
-        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0)
-    return TextureBank.bundled()
+        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0,
+                                    cache_dir=cache_dir)
+    return TextureBank.bundled(cache_dir=cache_dir)
 
 
 def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):

@@ -4,10 +4,11 @@ It imports nothing from :mod:`stillbox_gen.render` (which imports it lazily): th
 (OpenCV -> OpenGL axes, pyrender's projection) stays there, and a frame arrives here as two
 matrices, ``T_cam_world`` and ``clip_from_cam``.
 
-Uses pyrender for what it does well (headless EGL/OSMesa context creation with EGL device
-selection, mipmapped texture upload; its IntrinsicsCamera projection formula) and replaces its
-``Renderer`` forward pass with a lean one, because that pass is where pyrender's problems on
-these machines are (DESIGN §6, docs/rendering.md):
+Follows pyrender where it is right (its EGL/OSMesa context attributes and its mipmapped texture
+upload, both redone here with PyOpenGL so a worker never imports pyrender, trimesh or scipy —
+:mod:`stillbox_gen.gl_platform`, pyrender's platforms as the fallback; its IntrinsicsCamera
+projection formula) and replaces its ``Renderer`` forward pass with a lean one, because that
+pass is where pyrender's problems on these machines are (DESIGN §6, docs/rendering.md):
 
 - MSAA: pyrender draws into a hard-coded 4x multisample framebuffer and blits depth from one
   sample, so ~3 % of edge pixels get a depth that does not match their (antialiased) colour.
@@ -23,7 +24,8 @@ these machines are (DESIGN §6, docs/rendering.md):
   equal, so it recompiles (and leaks) shaders on every draw (measured: +1 program per draw,
   +2.9 MB per frame). Here the one program is compiled once per context and kept in an
   attribute; pyrender's cache is never used.
-- numpy 2 removed ``np.infty`` (pyrender uses it in ``Mesh.bounds``): shimmed before import.
+- numpy 2 removed ``np.infty`` (pyrender uses it in ``Mesh.bounds``): shimmed, for the
+  pyrender fallback and for callers (doctor, tests) that import pyrender after this module.
 - Per-frame Python overhead: one VAO + one draw per texture id, uniform locations looked up
   once, rows flipped in the projection (no numpy flip copy), readback straight into the output
   arrays with the raw ``glReadPixels``.
@@ -44,10 +46,11 @@ if not hasattr(np, "infty"):  # numpy >= 2: pyrender.mesh uses np.infty
 
 assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_PLATFORM first"
 
-import OpenGL.GL as gl  # noqa: E402
-from OpenGL.GL import shaders as gl_shaders  # noqa: E402
-from OpenGL.raw.GL.VERSION.GL_1_0 import glReadPixels as _raw_read_pixels  # noqa: E402
-from OpenGL.raw.GL.VERSION.GL_1_1 import glDrawElements as _raw_draw_elements  # noqa: E402
+from . import gl_api as A  # noqa: E402
+from .gl_api import GLFunctions  # noqa: E402
+from .gl_platform import ContextError, create_context  # noqa: E402,F401 - re-exported
+
+gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
 
 _VERTEX = """
 #version 330 core
@@ -99,16 +102,12 @@ _live: weakref.WeakSet = weakref.WeakSet()
 
 @atexit.register
 def _close_all():
-    """Free contexts while PyOpenGL can still be imported (not from __del__ at shutdown)."""
+    """Free contexts while the GL libraries are still loaded (not from __del__ at shutdown)."""
     for ctx in list(_live):
         try:
             ctx.close()
         except Exception:  # noqa: BLE001 - best effort at exit
             pass
-
-
-class ContextError(RuntimeError):
-    """The platform could not create or bind a GL context."""
 
 
 class GLContext:
@@ -117,44 +116,44 @@ class GLContext:
     def __init__(self, owner):
         self.owner = owner
         self.backend = owner.backend
+        global gl
         self._platform = self._create_platform(owner.backend, owner.device_index)
         self._make_current()
-        gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
-        gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 1)
+        if gl is None:
+            gl = GLFunctions(self._platform.get_proc)
+        gl.glPixelStorei(A.GL_UNPACK_ALIGNMENT, 1)
+        gl.glPixelStorei(A.GL_PACK_ALIGNMENT, 1)
         defines = "#define LIT\n" if owner.shading == "lit" else ""
         frag = _FRAGMENT.replace("#version 330 core\n", "#version 330 core\n" + defines, 1)
         # A bound VAO is needed while validating the program (core profile).
-        self._dummy_vao = gl.glGenVertexArrays(1)
+        self._dummy_vao = gl.gen(gl.glGenVertexArrays, 1)[0]
         gl.glBindVertexArray(self._dummy_vao)
-        self._program = gl_shaders.compileProgram(
-            gl_shaders.compileShader(_VERTEX, gl.GL_VERTEX_SHADER),
-            gl_shaders.compileShader(frag, gl.GL_FRAGMENT_SHADER),
-        )
+        self._program = _compile_program(_VERTEX, frag)
         gl.glBindVertexArray(0)
         self._loc = {
-            n: gl.glGetUniformLocation(self._program, n)
+            n: gl.glGetUniformLocation(self._program, n.encode())
             for n in ("PV", "zrow", "tex", "ambient")
         }
         gl.glUseProgram(self._program)
         gl.glUniform1i(self._loc["tex"], 0)
         if owner.shading == "lit":
             gl.glUniform1f(self._loc["ambient"], owner.ambient)
-        gl.glEnable(gl.GL_DEPTH_TEST)
-        gl.glDepthFunc(gl.GL_LESS)
-        gl.glDisable(gl.GL_BLEND)
-        gl.glDisable(gl.GL_MULTISAMPLE)
+        gl.glEnable(A.GL_DEPTH_TEST)
+        gl.glDepthFunc(A.GL_LESS)
+        gl.glDisable(A.GL_BLEND)
+        gl.glDisable(A.GL_MULTISAMPLE)
         if owner.cull_back_faces:
-            gl.glEnable(gl.GL_CULL_FACE)
-            gl.glFrontFace(gl.GL_CW)  # CCW in the world is CW after the row flip
+            gl.glEnable(A.GL_CULL_FACE)
+            gl.glFrontFace(A.GL_CW)  # CCW in the world is CW after the row flip
         else:
-            gl.glDisable(gl.GL_CULL_FACE)
-        gl.glActiveTexture(gl.GL_TEXTURE0)
+            gl.glDisable(A.GL_CULL_FACE)
+        gl.glActiveTexture(A.GL_TEXTURE0)
         self._fbos: dict[tuple[int, int], tuple[int, list[int]]] = {}
         self._fbo_bound = None
-        self._textures: OrderedDict[str, object] = OrderedDict()
+        self._textures: OrderedDict[str, int] = OrderedDict()  # id -> GL texture name
         self._scene_ref = None  # strong ref: the dict's id cannot be reused while cached
         self._scene_sig = None
-        self._draws: list[tuple[object, int, int, int, int]] = []  # tex, vao, vbo, ebo, count
+        self._draws: list[tuple[int, int, int, int, int]] = []  # tex, vao, vbo, ebo, count
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
         self._check("context setup")
@@ -165,22 +164,7 @@ class GLContext:
 
     @staticmethod
     def _create_platform(backend: str, device_index: int | None):
-        try:
-            if backend == "egl":
-                from pyrender.platforms import egl as pegl
-
-                device = pegl.get_device_by_index(0 if device_index is None else int(device_index))
-                platform = pegl.EGLPlatform(1, 1, device=device)
-            else:
-                from pyrender.platforms.osmesa import OSMesaPlatform
-
-                platform = OSMesaPlatform(1, 1)  # we render into our own FBOs
-            platform.init_context()
-        except Exception as e:  # noqa: BLE001 - any platform failure means "unavailable"
-            raise ContextError(f"{type(e).__name__}: {e}") from e
-        if backend == "osmesa" and not platform._context:
-            raise ContextError("OSMesaCreateContextAttribs returned NULL")
-        return platform
+        return create_context(backend, device_index)  # gl_platform: direct, pyrender fallback
 
     def _make_current(self):
         global _current
@@ -190,7 +174,7 @@ class GLContext:
 
     def _check(self, what: str):
         err = gl.glGetError()
-        if err != gl.GL_NO_ERROR:
+        if err != A.GL_NO_ERROR:
             raise RuntimeError(f"OpenGL error 0x{err:x} during {what}")
 
     # ------------------------------------------------------------------ render
@@ -206,16 +190,18 @@ class GLContext:
 
         # rows flipped: GL reads rows bottom-up, the images are top-down
         PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
-        gl.glUniformMatrix4fv(self._loc["PV"], 1, gl.GL_TRUE, PV)
-        gl.glUniform4fv(self._loc["zrow"], 1, T_cam_world[2].astype(np.float32))
+        zrow = T_cam_world[2].astype(np.float32)
+        gl.glUniformMatrix4fv(self._loc["PV"], 1, A.GL_TRUE, PV.ctypes.data)
+        gl.glUniform4fv(self._loc["zrow"], 1, zrow.ctypes.data)
 
-        gl.glClearBufferfv(gl.GL_COLOR, 0, self._zero4)
-        gl.glClearBufferfv(gl.GL_COLOR, 1, self._zero4)
-        gl.glClearBufferfv(gl.GL_DEPTH, 0, self._one)
+        gl.glClearBufferfv(A.GL_COLOR, 0, self._zero4.ctypes.data)
+        gl.glClearBufferfv(A.GL_COLOR, 1, self._zero4.ctypes.data)
+        gl.glClearBufferfv(A.GL_DEPTH, 0, self._one.ctypes.data)
+        bind_texture, bind_vao, draw = gl.glBindTexture, gl.glBindVertexArray, gl.glDrawElements
         for tex, vao, _vbo, _ebo, count in self._draws:
-            gl.glBindTexture(gl.GL_TEXTURE_2D, tex._texid)
-            gl.glBindVertexArray(vao)
-            _raw_draw_elements(gl.GL_TRIANGLES, count, gl.GL_UNSIGNED_INT, None)
+            bind_texture(A.GL_TEXTURE_2D, tex)
+            bind_vao(vao)
+            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
 
         if out is None:
             rgb = np.empty((height, width, 3), np.uint8)
@@ -223,12 +209,11 @@ class GLContext:
         else:
             rgb, depth = out
             assert rgb.flags.c_contiguous and depth.flags.c_contiguous
-        # Raw glReadPixels straight into the output arrays (the wrapper would allocate + copy).
-        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT0)
-        rgb_ptr, depth_ptr = ctypes.c_void_p(rgb.ctypes.data), ctypes.c_void_p(depth.ctypes.data)
-        _raw_read_pixels(0, 0, width, height, gl.GL_RGB, gl.GL_UNSIGNED_BYTE, rgb_ptr)
-        gl.glReadBuffer(gl.GL_COLOR_ATTACHMENT1)
-        _raw_read_pixels(0, 0, width, height, gl.GL_RED, gl.GL_FLOAT, depth_ptr)
+        # glReadPixels straight into the output arrays (no allocation, no copy).
+        gl.glReadBuffer(A.GL_COLOR_ATTACHMENT0)
+        gl.glReadPixels(0, 0, width, height, A.GL_RGB, A.GL_UNSIGNED_BYTE, rgb.ctypes.data)
+        gl.glReadBuffer(A.GL_COLOR_ATTACHMENT1)
+        gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
 
     # ------------------------------------------------------------------ framebuffers
@@ -236,26 +221,26 @@ class GLContext:
     def _bind_fbo(self, width: int, height: int):
         key = (width, height)
         if key not in self._fbos:
-            rbs = list(gl.glGenRenderbuffers(3))
-            fbo = gl.glGenFramebuffers(1)
-            gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, fbo)
+            rbs = gl.gen(gl.glGenRenderbuffers, 3)
+            fbo = gl.gen(gl.glGenFramebuffers, 1)[0]
+            gl.glBindFramebuffer(A.GL_FRAMEBUFFER, fbo)
             for attach, fmt, rb in (
-                (gl.GL_COLOR_ATTACHMENT0, gl.GL_RGBA8, rbs[0]),
-                (gl.GL_COLOR_ATTACHMENT1, gl.GL_R32F, rbs[1]),
-                (gl.GL_DEPTH_ATTACHMENT, gl.GL_DEPTH_COMPONENT24, rbs[2]),
+                (A.GL_COLOR_ATTACHMENT0, A.GL_RGBA8, rbs[0]),
+                (A.GL_COLOR_ATTACHMENT1, A.GL_R32F, rbs[1]),
+                (A.GL_DEPTH_ATTACHMENT, A.GL_DEPTH_COMPONENT24, rbs[2]),
             ):
-                gl.glBindRenderbuffer(gl.GL_RENDERBUFFER, rb)
+                gl.glBindRenderbuffer(A.GL_RENDERBUFFER, rb)
                 # Single-sample storage: colour and depth of a pixel come from one fragment.
-                gl.glRenderbufferStorage(gl.GL_RENDERBUFFER, fmt, width, height)
-                gl.glFramebufferRenderbuffer(gl.GL_FRAMEBUFFER, attach, gl.GL_RENDERBUFFER, rb)
-            gl.glDrawBuffers(2, [gl.GL_COLOR_ATTACHMENT0, gl.GL_COLOR_ATTACHMENT1])
-            status = gl.glCheckFramebufferStatus(gl.GL_FRAMEBUFFER)
-            if status != gl.GL_FRAMEBUFFER_COMPLETE:
+                gl.glRenderbufferStorage(A.GL_RENDERBUFFER, fmt, width, height)
+                gl.glFramebufferRenderbuffer(A.GL_FRAMEBUFFER, attach, A.GL_RENDERBUFFER, rb)
+            gl.glDrawBuffers(2, (A.GLenum * 2)(A.GL_COLOR_ATTACHMENT0, A.GL_COLOR_ATTACHMENT1))
+            status = gl.glCheckFramebufferStatus(A.GL_FRAMEBUFFER)
+            if status != A.GL_FRAMEBUFFER_COMPLETE:
                 raise RuntimeError(f"framebuffer {width}x{height} incomplete: 0x{status:x}")
             self._fbos[key] = (fbo, rbs)
             self._fbo_bound = None
         if self._fbo_bound != key:
-            gl.glBindFramebuffer(gl.GL_FRAMEBUFFER, self._fbos[key][0])
+            gl.glBindFramebuffer(A.GL_FRAMEBUFFER, self._fbos[key][0])
             gl.glViewport(0, 0, width, height)
             self._fbo_bound = key
 
@@ -281,36 +266,24 @@ class GLContext:
         self._scene_sig = self._signature(meshes)
 
     def _free_scene(self):
-        if self._draws:  # one call per object type: PyOpenGL list conversion is slow
-            gl.glDeleteVertexArrays(len(self._draws), [d[1] for d in self._draws])
-            gl.glDeleteBuffers(2 * len(self._draws), [b for d in self._draws for b in d[2:4]])
+        if self._draws:  # one call per object type
+            gl.delete(gl.glDeleteVertexArrays, [d[1] for d in self._draws])
+            gl.delete(gl.glDeleteBuffers, [b for d in self._draws for b in d[2:4]])
         self._draws = []
         self._scene_ref = None
         self._scene_sig = None
 
-    def _texture(self, tid: str):
+    def _texture(self, tid: str) -> int:
         if tid in self._textures:
             self._textures.move_to_end(tid)
             return self._textures[tid]
-        import pyrender
-        from pyrender.constants import GLTF
-
         img = np.asarray(self.owner.textures(tid))
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(
                 f"texture {tid!r}: expected (H, W, 3) uint8, got {img.shape} {img.dtype}"
             )
-        sampler = pyrender.Sampler(
-            magFilter=GLTF.LINEAR,
-            minFilter=GLTF.LINEAR_MIPMAP_LINEAR,  # trilinear
-            wrapS=GLTF.REPEAT,
-            wrapT=GLTF.REPEAT,
-        )
-        # pyrender flips rows on upload: image row 0 (top) lands at t = 1, i.e. v up.
-        tex = pyrender.Texture(source=img, source_channels="RGB", sampler=sampler)
-        tex._add_to_context()
-        self._textures[tid] = tex
-        return tex
+        self._textures[tid] = _upload_texture(img)
+        return self._textures[tid]
 
     def _evict_textures(self, keep: set):
         cap = max(self.owner.max_textures, len(keep))
@@ -318,7 +291,7 @@ class GLContext:
             if len(self._textures) <= cap:
                 break
             if tid not in keep:
-                self._textures.pop(tid).delete()
+                gl.delete(gl.glDeleteTextures, [self._textures.pop(tid)])
 
     # ------------------------------------------------------------------ bookkeeping
 
@@ -347,36 +320,80 @@ class GLContext:
         try:
             self._make_current()
             self._free_scene()
-            for tex in self._textures.values():
-                tex.delete()
+            gl.delete(gl.glDeleteTextures, self._textures.values())
             self._textures.clear()
             for fbo, rbs in self._fbos.values():
-                gl.glDeleteFramebuffers(1, [fbo])
-                gl.glDeleteRenderbuffers(len(rbs), rbs)
+                gl.delete(gl.glDeleteFramebuffers, [fbo])
+                gl.delete(gl.glDeleteRenderbuffers, rbs)
             self._fbos.clear()
             gl.glDeleteProgram(self._program)
-            gl.glDeleteVertexArrays(1, [self._dummy_vao])
+            gl.delete(gl.glDeleteVertexArrays, [self._dummy_vao])
             gl.glFinish()
         finally:
-            _destroy_platform(self._platform, self.backend)
+            self._platform.close()  # never eglTerminate: the display is shared
             if _current is self:
                 _current = None
 
 
-def _destroy_platform(platform, backend: str):
-    """Destroy the context but, for EGL, do not eglTerminate the display: it is shared by every
-    context of the process (pyrender's delete_context would kill other live renderers)."""
-    if backend == "egl":
-        from OpenGL import EGL
+def _compile_program(vertex: str, fragment: str) -> int:
+    """Compile, link and validate a program (what PyOpenGL's ``shaders.compileProgram`` does);
+    RuntimeError with the driver's log on failure."""
+    shaders = []
+    for src, kind in ((vertex, A.GL_VERTEX_SHADER), (fragment, A.GL_FRAGMENT_SHADER)):
+        sh = gl.glCreateShader(kind)
+        text = ctypes.c_char_p(src.encode())
+        gl.glShaderSource(sh, 1, ctypes.addressof(text), None)
+        gl.glCompileShader(sh)
+        if not _status(gl.glGetShaderiv, sh, A.GL_COMPILE_STATUS):
+            raise RuntimeError(f"shader compile failure: {_log(gl.glGetShaderInfoLog, sh)}")
+        shaders.append(sh)
+    prog = gl.glCreateProgram()
+    for sh in shaders:
+        gl.glAttachShader(prog, sh)
+    gl.glLinkProgram(prog)
+    if not _status(gl.glGetProgramiv, prog, A.GL_LINK_STATUS):
+        raise RuntimeError(f"program link failure: {_log(gl.glGetProgramInfoLog, prog)}")
+    gl.glValidateProgram(prog)
+    if not _status(gl.glGetProgramiv, prog, A.GL_VALIDATE_STATUS):
+        raise RuntimeError(f"program validation failure: {_log(gl.glGetProgramInfoLog, prog)}")
+    for sh in shaders:
+        gl.glDeleteShader(sh)
+    return int(prog)
 
-        if platform._egl_context is not None:
-            none = EGL.EGL_NO_SURFACE
-            EGL.eglMakeCurrent(platform._egl_display, none, none, EGL.EGL_NO_CONTEXT)
-            EGL.eglDestroyContext(platform._egl_display, platform._egl_context)
-            platform._egl_context = None
-        platform._egl_display = None  # else pyrender's Platform.__del__ would eglTerminate it
-    else:
-        platform.delete_context()
+
+def _status(fn, obj: int, what: int) -> int:
+    v = ctypes.c_int(0)
+    fn(obj, what, ctypes.addressof(v))
+    return v.value
+
+
+def _log(fn, obj: int) -> str:
+    buf = ctypes.create_string_buffer(4096)
+    fn(obj, len(buf), None, buf)
+    return buf.value.decode(errors="replace").strip()
+
+
+def _upload_texture(img: np.ndarray) -> int:
+    """``(H, W, 3) uint8`` (row 0 = top = v 1) -> a new mipmapped GL_RGB texture name, exactly as
+    pyrender's ``Texture._add_to_context`` uploads it (rows flipped, so image row 0 lands at
+    t = 1; trilinear, REPEAT, border 255 as pyrender passes it), so frames are the same bytes
+    as with pyrender (checked against a dataset made with the pyrender-based code)."""
+    tex = gl.gen(gl.glGenTextures, 1)[0]
+    gl.glBindTexture(A.GL_TEXTURE_2D, tex)
+    data = np.ascontiguousarray(img[::-1])
+    h, w = img.shape[:2]
+    gl.glTexImage2D(A.GL_TEXTURE_2D, 0, A.GL_RGB, w, h, 0, A.GL_RGB, A.GL_UNSIGNED_BYTE,
+                    data.ctypes.data)
+    gl.glGenerateMipmap(A.GL_TEXTURE_2D)
+    for name, value in ((A.GL_TEXTURE_MAG_FILTER, A.GL_LINEAR),
+                        (A.GL_TEXTURE_MIN_FILTER, A.GL_LINEAR_MIPMAP_LINEAR),
+                        (A.GL_TEXTURE_WRAP_S, A.GL_REPEAT),
+                        (A.GL_TEXTURE_WRAP_T, A.GL_REPEAT)):
+        gl.glTexParameteri(A.GL_TEXTURE_2D, name, value)
+    border = np.full(4, 255.0, np.float32)
+    gl.glTexParameterfv(A.GL_TEXTURE_2D, A.GL_TEXTURE_BORDER_COLOR, border.ctypes.data)
+    gl.glBindTexture(A.GL_TEXTURE_2D, 0)
+    return tex
 
 
 def _upload_mesh(mesh) -> tuple[int, int, int, int]:
@@ -391,14 +408,14 @@ def _upload_mesh(mesh) -> tuple[int, int, int, int]:
             or faces.ndim != 2 or faces.shape[1] != 3):
         raise ValueError(f"bad mesh shapes {pos.shape} {uv.shape} {light.shape} {faces.shape}")
     data = np.ascontiguousarray(np.hstack([pos, uv, light[:, None]]), dtype=np.float32)
-    vao = gl.glGenVertexArrays(1)
+    vao = gl.gen(gl.glGenVertexArrays, 1)[0]
     gl.glBindVertexArray(vao)
-    vbo, ebo = gl.glGenBuffers(2)
-    gl.glBindBuffer(gl.GL_ARRAY_BUFFER, vbo)
-    gl.glBufferData(gl.GL_ARRAY_BUFFER, data.nbytes, data, gl.GL_STATIC_DRAW)
+    vbo, ebo = gl.gen(gl.glGenBuffers, 2)
+    gl.glBindBuffer(A.GL_ARRAY_BUFFER, vbo)
+    gl.glBufferData(A.GL_ARRAY_BUFFER, data.nbytes, data.ctypes.data, A.GL_STATIC_DRAW)
     for loc, size, offset in ((0, 3, 0), (1, 2, 12), (2, 1, 20)):
         gl.glEnableVertexAttribArray(loc)
-        gl.glVertexAttribPointer(loc, size, gl.GL_FLOAT, gl.GL_FALSE, 24, ctypes.c_void_p(offset))
-    gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, ebo)
-    gl.glBufferData(gl.GL_ELEMENT_ARRAY_BUFFER, faces.nbytes, faces, gl.GL_STATIC_DRAW)
+        gl.glVertexAttribPointer(loc, size, A.GL_FLOAT, A.GL_FALSE, 24, offset)
+    gl.glBindBuffer(A.GL_ELEMENT_ARRAY_BUFFER, ebo)
+    gl.glBufferData(A.GL_ELEMENT_ARRAY_BUFFER, faces.nbytes, faces.ctypes.data, A.GL_STATIC_DRAW)
     return int(vao), int(vbo), int(ebo), int(faces.size)

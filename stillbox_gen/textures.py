@@ -282,7 +282,7 @@ class TextureBank:
     def __init__(self, ids: tuple[str, ...], *, size: int = DEFAULT_SIZE,
                  user_dir: str | Path | None = None,
                  photo_dir: str | Path | Traversable = BUNDLED_DIR,
-                 cache_size: int = 64) -> None:
+                 cache_size: int = 64, cache_dir: str | Path | None = None) -> None:
         if size < 8 or size > 4096 or size & (size - 1):
             raise TextureError(f"texture size must be a power of two in [8, 4096], got {size}")
         if not ids:
@@ -293,18 +293,24 @@ class TextureBank:
         self._photo_dir = Path(photo_dir) if isinstance(photo_dir, str) else photo_dir
         self._cache: OrderedDict[str, np.ndarray] = OrderedDict()
         self._cache_size = max(1, int(cache_size))
+        self._disk = None  # on-disk cache of decoded texels (texture_cache), opt-in
+        if cache_dir is not None:
+            from .texture_cache import TextureCache
+
+            self._disk = TextureCache(cache_dir)
 
     @classmethod
-    def bundled(cls, num_procedural: int = DEFAULT_NUM_PROCEDURAL,
-                size: int = DEFAULT_SIZE) -> TextureBank:
+    def bundled(cls, num_procedural: int = DEFAULT_NUM_PROCEDURAL, size: int = DEFAULT_SIZE,
+                cache_dir: str | Path | None = None) -> TextureBank:
         """The bundled photos (``stillbox_gen/photos``) plus ``num_procedural`` procedural
-        ids."""
+        ids. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`), None for none."""
         photos = sorted(f"photo:{p.name[:-len('.jpg')]}" for p in bundled_photo_files())
-        return cls(tuple(photos) + procedural_ids(num_procedural), size=size)
+        return cls(tuple(photos) + procedural_ids(num_procedural), size=size,
+                   cache_dir=cache_dir)
 
     @classmethod
     def from_dir(cls, path: str | Path, num_procedural: int = DEFAULT_NUM_PROCEDURAL,
-                 size: int = DEFAULT_SIZE) -> TextureBank:
+                 size: int = DEFAULT_SIZE, cache_dir: str | Path | None = None) -> TextureBank:
         """Every readable ``.jpg/.jpeg/.png`` under ``path`` (recursive, sorted) as
         ``user:<relative path>`` ids, plus ``num_procedural`` procedural ids (0 for photos only).
         Raises :class:`TextureError` naming ``path`` if it holds no readable image."""
@@ -317,7 +323,7 @@ class TextureBank:
         if not photos:
             raise TextureError(f"no readable .jpg/.jpeg/.png image found under {str(root)!r}")
         ids = tuple(f"user:{p}" for p in photos) + procedural_ids(num_procedural)
-        return cls(ids, size=size, user_dir=root)
+        return cls(ids, size=size, user_dir=root, cache_dir=cache_dir)
 
     @property
     def ids(self) -> tuple[str, ...]:
@@ -341,7 +347,7 @@ class TextureBank:
         if img is not None:
             self._cache.move_to_end(texture_id)
             return img
-        img = self._make(texture_id)
+        img = self._cached_make(texture_id)
         img.setflags(write=False)
         self._cache[texture_id] = img
         if len(self._cache) > self._cache_size:
@@ -360,12 +366,17 @@ class TextureBank:
             if seed < 0:
                 raise TextureError(f"bad procedural texture id {texture_id!r}: negative seed")
             return procedural_texture(kind, seed, self._size)
+        return load_photo(self._photo_path(texture_id), self._size)
+
+    def _photo_path(self, texture_id: str):
+        """The image file of a ``photo:`` / ``user:`` id; TextureError for any other id."""
+        scheme, _, rest = str(texture_id).partition(":")
         if scheme == "photo":
             path = self._photo_dir.joinpath(f"{rest}.jpg")
             if not rest or "/" in rest or not path.is_file():
                 raise TextureError(f"no bundled photo for id {texture_id!r} in "
                                    f"{str(self._photo_dir)!r}")
-            return load_photo(path, self._size)
+            return path
         if scheme == "user":
             if self._user_dir is None:
                 raise TextureError(f"texture id {texture_id!r} needs a user texture directory "
@@ -374,8 +385,28 @@ class TextureBank:
             if not rest or not path.is_relative_to(self._user_dir.resolve()) or not path.is_file():
                 raise TextureError(f"no file for texture id {texture_id!r} under "
                                    f"{str(self._user_dir)!r}")
-            return load_photo(path, self._size)
+            return path
         raise TextureError(f"unknown texture id {texture_id!r}; expected photo:, user: or proc:")
+
+    def _cached_make(self, texture_id: str) -> np.ndarray:
+        """:meth:`_make` through the on-disk cache (:mod:`texture_cache`), when there is one."""
+        if self._disk is None:
+            return self._make(texture_id)
+        from .texture_cache import cache_key
+
+        source = None
+        if not str(texture_id).startswith("proc:"):
+            path = self._photo_path(texture_id)
+            try:
+                source = path.read_bytes()
+            except OSError as exc:
+                raise TextureError(f"cannot read texture image {str(path)!r}: {exc}") from None
+        key = cache_key(texture_id, self._size, source)
+        img = self._disk.get(key, self._size)
+        if img is None:
+            img = self._make(texture_id)
+            self._disk.put(key, img)
+        return img
 
     def palette(self, rng: np.random.Generator, k: int) -> tuple[str, ...]:
         """``k`` ids for one scene: distinct if the bank has at least ``k`` ids, otherwise every

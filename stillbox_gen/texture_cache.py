@@ -1,0 +1,90 @@
+"""On-disk cache of decoded textures, keyed by their content, for :class:`textures.TextureBank`.
+
+Making the bundled bank's 21 textures costs ~0.17 s of CPU per process (Lanczos resizes of the
+photos, multi-octave procedural noise); every worker of every run paid it again before its
+first frames (issue 15). A cached texture loads in ~0.1 ms.
+
+Key (sha256, hex): the texture id, its size, the source that determines its texels — the photo
+file's bytes for ``photo:`` / ``user:`` ids, nothing more for ``proc:`` ids — plus the code that
+makes them: the bytes of ``textures.py`` and the Pillow version (its Lanczos filter). Any change
+to one of those is a new key, so a stale entry is never read; old entries are simply unused.
+
+File: ``<dir>/<key>.rgb`` = the ``(S, S, 3) uint8`` texels followed by their CRC-32 (4 bytes,
+little-endian). A file of the wrong length or CRC (truncated, corrupt) is ignored and rewritten.
+Writes are atomic (temp name + rename), so workers sharing the folder never see half a file.
+Where: ``<dataset>/.stillbox/textures/`` for a generation run (the project's own state folder,
+see :mod:`ownership`); no cache where no folder is given (streams, tests).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+SUBDIR = "textures"  # under <dataset>/.stillbox/
+
+_code_digest: str | None = None
+
+
+def _code() -> str:
+    """Digest of the code that makes texels: textures.py's bytes and Pillow's version."""
+    global _code_digest
+    if _code_digest is None:
+        import PIL
+
+        from . import textures
+
+        h = hashlib.sha256(Path(textures.__file__).read_bytes())
+        h.update(PIL.__version__.encode())
+        _code_digest = h.hexdigest()
+    return _code_digest
+
+
+def cache_key(texture_id: str, size: int, source: bytes | None) -> str:
+    """sha256 hex of (id, size, source bytes or None, code digest)."""
+    h = hashlib.sha256()
+    for part in (texture_id.encode(), str(int(size)).encode(), _code().encode()):
+        h.update(len(part).to_bytes(8, "little"))
+        h.update(part)
+    h.update(b"\x00" if source is None else b"\x01" + hashlib.sha256(source).digest())
+    return h.hexdigest()
+
+
+class TextureCache:
+    """``get(key, size)`` -> texels or None; ``put(key, img)``. Never raises for a bad file."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+
+    def _path(self, key: str) -> Path:
+        return self.folder / f"{key}.rgb"
+
+    def get(self, key: str, size: int) -> np.ndarray | None:
+        n = size * size * 3
+        try:
+            data = self._path(key).read_bytes()
+        except OSError:
+            return None
+        if len(data) != n + 4 or zlib.crc32(data[:n]) != int.from_bytes(data[n:], "little"):
+            return None  # truncated or corrupt: the caller rebuilds and rewrites it
+        return np.frombuffer(data, np.uint8, count=n).reshape(size, size, 3)
+
+    def put(self, key: str, img: np.ndarray) -> None:
+        """Best effort: a read-only or full disk only costs the rebuild next time."""
+        raw = np.ascontiguousarray(img, np.uint8).tobytes()
+        path = self._path(key)
+        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "wb") as f:
+                f.write(raw + zlib.crc32(raw).to_bytes(4, "little"))
+            os.replace(tmp, path)
+        except OSError:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
