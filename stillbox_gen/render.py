@@ -207,7 +207,8 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
     """Resolve ``"auto" | "egl" | "osmesa"`` (env ``STILLBOX_GL`` overrides ``auto``) to a
     working backend, or raise :class:`RendererUnavailable`.
 
-    If OpenGL was already imported in this process, its platform is the only possible one."""
+    If a GL platform was already loaded in this process (our GL side, :mod:`render_gl`, or
+    PyOpenGL), its platform is the only possible one."""
     if requested not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {requested!r}")
     if requested == "auto":
@@ -215,7 +216,8 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
         if requested not in BACKENDS:
             raise RendererUnavailable(f"STILLBOX_GL={requested!r}: choose egl or osmesa")
     current = os.environ.get("PYOPENGL_PLATFORM")
-    if "OpenGL" in sys.modules and current in ("egl", "osmesa"):
+    loaded = "OpenGL" in sys.modules or f"{__package__}.render_gl" in sys.modules
+    if loaded and current in ("egl", "osmesa"):
         if requested not in ("auto", current):
             raise RendererUnavailable(
                 f"OpenGL already initialised for {current} in this process; cannot use "

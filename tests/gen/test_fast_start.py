@@ -1,0 +1,128 @@
+"""Issue 15's start-up path: the ctypes GL side renders the bytes pyrender's context gives, a
+worker never imports pyrender / trimesh / scipy / PyOpenGL, and the on-disk texel cache returns
+what the bank makes (rebuilt when missing or corrupt, keyed by the source's content)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stillbox_gen import gl_api, pipeline
+from stillbox_gen.geometry import intrinsics_from_fov
+from stillbox_gen.meshes import scene_meshes
+from stillbox_gen.presets import preset_config
+from stillbox_gen.render import _prepare_platform, make_renderer, select_backend
+from stillbox_gen.textures import TextureBank
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_gl_constants_are_pyopengls():
+    backend = select_backend()
+    if backend != "egl":
+        pytest.skip("EGL not the platform of this process")
+    _prepare_platform(backend, None)
+    import OpenGL.EGL as E
+    import OpenGL.GL as G
+
+    names = [n for n in dir(gl_api) if n.startswith(("GL_", "EGL_"))]
+    assert len(names) > 50
+    for n in names:
+        ref = getattr(G if n.startswith("GL_") else E, n, None)
+        if ref is not None:
+            assert int(ref) == getattr(gl_api, n), n
+
+
+def _scene(res: int):
+    cfg = preset_config("stillbox").override({"render.resolutions": (res,),
+                                               "trajectory.num_frames": 3})
+    bank = TextureBank.bundled()
+    spec = pipeline.build_scene(cfg, 1, bank)
+    return cfg, bank, scene_meshes(spec.scene), spec.motion.poses()
+
+
+def test_direct_context_renders_pyrenders_bytes(monkeypatch):
+    """The same frames (rgb and depth, bit for bit) whether the context and texture upload are
+    ours or pyrender's (the fallback)."""
+    cfg, bank, meshes, poses = _scene(64)
+    K = intrinsics_from_fov(64, 64, cfg.render.hfov_deg)
+    out = {}
+    for path in ("direct", "pyrender"):
+        monkeypatch.setenv("STILLBOX_GL_CONTEXT", path)
+        r = make_renderer(cfg.render, bank.get)
+        out[path] = r.render_sequence(meshes, poses, K, 64, 64)
+        assert r._gl._platform.path == path
+        r.close()
+    assert out["direct"][0].std() > 5  # textured, not blank
+    for a, b in zip(out["direct"], out["pyrender"], strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_generating_process_imports_no_pyrender(tmp_path):
+    """A one-scene run in a fresh process reaches its frames without pyrender, trimesh, scipy,
+    networkx or PyOpenGL (they cost seconds of CPU per process)."""
+    code = textwrap.dedent(f"""
+        import json, sys
+        from stillbox_gen.cli import main
+        try:
+            main(["generate", "--preset", "stillbox", "--scenes", "1", "--frames", "2",
+                  "--set", "output.split_fractions=1,0,0", "--out", {str(tmp_path / "d")!r},
+                  "--quiet"])
+        except SystemExit as e:
+            assert not e.code, e.code
+        heavy = ("pyrender", "trimesh", "scipy", "networkx", "OpenGL")
+        print(json.dumps(sorted(m for m in heavy if m in sys.modules)))
+    """)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout.strip().splitlines()[-1]) == []
+    assert (tmp_path / "d" / "64" / "0000" / "metadata.json").is_file()
+
+
+def test_texture_cache_roundtrip_corruption_and_keys(tmp_path):
+    plain = TextureBank.bundled()
+    ids = [plain.ids[0], "proc:cells:0"]  # a photo and a procedural texture
+    cached = TextureBank.bundled(cache_dir=tmp_path)
+    for tid in ids:
+        np.testing.assert_array_equal(cached.get(tid), plain.get(tid))  # built and written
+    files = sorted(tmp_path.glob("*.rgb"))
+    assert len(files) == 2 and all(f.stat().st_size == 256 * 256 * 3 + 4 for f in files)
+    again = TextureBank.bundled(cache_dir=tmp_path)
+    for tid in ids:
+        np.testing.assert_array_equal(again.get(tid), plain.get(tid))  # read back
+    # a corrupt file (one flipped byte) and a truncated one are rebuilt, not trusted
+    raw = bytearray(files[0].read_bytes())
+    raw[1000] ^= 0xFF
+    files[0].write_bytes(bytes(raw))
+    files[1].write_bytes(files[1].read_bytes()[:500])
+    third = TextureBank.bundled(cache_dir=tmp_path)
+    for tid in ids:
+        np.testing.assert_array_equal(third.get(tid), plain.get(tid))
+    assert all(f.stat().st_size == 256 * 256 * 3 + 4 for f in files)  # rewritten whole
+    # a poisoned entry under the right key would be served: so the key must follow the source
+    from stillbox_gen.texture_cache import cache_key
+
+    assert cache_key("user:a.png", 256, b"one") != cache_key("user:a.png", 256, b"two")
+    assert cache_key("proc:cells:0", 256, None) != cache_key("proc:cells:0", 128, None)
+
+
+def test_user_photo_edit_is_a_new_cache_entry(tmp_path):
+    from PIL import Image
+
+    photos, cache = tmp_path / "photos", tmp_path / "cache"
+    photos.mkdir()
+    Image.new("RGB", (40, 40), (200, 10, 10)).save(photos / "a.png")
+    first = TextureBank.from_dir(photos, num_procedural=0, size=16, cache_dir=cache).get(
+        "user:a.png")
+    Image.new("RGB", (40, 40), (10, 200, 10)).save(photos / "a.png")  # same name, new content
+    second = TextureBank.from_dir(photos, num_procedural=0, size=16, cache_dir=cache).get(
+        "user:a.png")
+    assert first[0, 0].tolist() == [200, 10, 10] and second[0, 0].tolist() == [10, 200, 10]
+    assert len(list(cache.glob("*.rgb"))) == 2
