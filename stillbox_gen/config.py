@@ -33,6 +33,7 @@ PRIMITIVE_KINDS = ("cube", "sphere", "cone", "torus", "cylinder")
 ROTATION_MODES = ("off", "range", "fixed")
 IMAGE_FORMATS = ("jpg", "png")
 JPEG_SUBSAMPLING = ("4:2:0", "4:4:4")
+JPEG_ENCODERS = ("pillow", "simplejpeg")
 DEPTH_FORMATS = ("npy", "exr")
 EXR_COMPRESSIONS = ("zip", "pxr24")  # see stillbox_gen/exr.py
 SHADING_MODES = ("flat", "lit")
@@ -118,6 +119,10 @@ class OutputConfig:
     # Chroma subsampling of JPEG frames: "4:2:0" (the JPEG/Blender default: ~40 % faster to
     # encode and ~20 % smaller than "4:4:4" at 512 px) or "4:4:4" (full colour resolution).
     jpeg_subsampling: str = "4:2:0"
+    # JPEG encoder: "pillow" (default: the bytes of every dataset made so far) or "simplejpeg"
+    # (libjpeg-turbo, optional `pip install simplejpeg`; ~3x faster at 64 px, file sizes
+    # within ~1 %, different bytes). Each is deterministic; recorded in dataset.json's config.
+    jpeg_encoder: str = "pillow"
     depth_format: str = "npy"
     # With depth_format "exr": "zip" (lossless; on rendered depth no smaller than .npy below
     # 256 px, 1.1x at 512) or "pxr24" (lossy, relative error < 1.5e-5; 2.6x smaller than .npy
@@ -301,6 +306,13 @@ def _validate(c: GeneratorConfig) -> None:
         o.jpeg_subsampling,
         f"choose from {JPEG_SUBSAMPLING}",
     )
+    _check(o.jpeg_encoder in JPEG_ENCODERS, "output.jpeg_encoder", o.jpeg_encoder,
+           f"choose from {JPEG_ENCODERS}")
+    if o.jpeg_encoder == "simplejpeg" and o.image_format == "jpg":
+        import importlib.util
+
+        _check(importlib.util.find_spec("simplejpeg") is not None, "output.jpeg_encoder",
+               o.jpeg_encoder, "needs the simplejpeg package: pip install simplejpeg")
     _check(
         o.depth_format in DEPTH_FORMATS,
         "output.depth_format",

@@ -50,6 +50,9 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
                    help="OpenGL platform (env STILLBOX_GL also works)")
     p.add_argument("--image-format", choices=["jpg", "png"])
     p.add_argument("--jpeg-quality", type=int)
+    p.add_argument("--jpeg-encoder", choices=["pillow", "simplejpeg"],
+                   help="pillow (default) or simplejpeg (pip install simplejpeg; ~3x faster "
+                        "at 64 px, different bytes; recorded in dataset.json)")
     p.add_argument("--depth-format", choices=["npy", "exr"],
                    help="npy (what the original loaders read) or exr (OpenEXR float32; "
                         "see --exr-compression)")
@@ -118,6 +121,7 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
                       ("shading", "render.shading"), ("backend", "render.backend"),
                       ("image_format", "output.image_format"),
                       ("jpeg_quality", "output.jpeg_quality"),
+                      ("jpeg_encoder", "output.jpeg_encoder"),
                       ("depth_format", "output.depth_format"),
                       ("exr_compression", "output.exr_compression"),
                       ("scenes_per_shard", "output.scenes_per_shard")]:

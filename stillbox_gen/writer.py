@@ -56,15 +56,27 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 _SUBSAMPLING = {"4:4:4": 0, "4:2:0": 2}  # Pillow's codes
+_SIMPLEJPEG_SUBSAMPLING = {"4:4:4": "444", "4:2:0": "420"}
 
 
 def encode_image(rgb: np.ndarray, output: OutputConfig) -> bytes:
     """``(H, W, 3) uint8`` -> JPEG/PNG bytes with ``output``'s image settings (deterministic
-    for identical input). The writer and the in-memory stream both encode through here."""
+    for identical input and encoder). The writer and the in-memory stream both encode here.
+
+    ``output.jpeg_encoder``: ``"pillow"`` (the default bytes) or ``"simplejpeg"``
+    (libjpeg-turbo through simplejpeg, accurate integer DCT like Pillow, no Python image
+    object per frame: ~3x faster at 64 px; different bytes, so it is part of the config)."""
+    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    if output.image_format == "jpg" and output.jpeg_encoder == "simplejpeg":
+        import simplejpeg
+
+        return simplejpeg.encode_jpeg(
+            rgb, quality=int(output.jpeg_quality), colorspace="RGB",
+            colorsubsampling=_SIMPLEJPEG_SUBSAMPLING[output.jpeg_subsampling], fastdct=False)
     from PIL import Image
 
     buf = io.BytesIO()
-    im = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8), "RGB")
+    im = Image.fromarray(rgb, "RGB")
     if output.image_format == "jpg":
         im.save(
             buf,
@@ -76,6 +88,23 @@ def encode_image(rgb: np.ndarray, output: OutputConfig) -> bytes:
     else:
         im.save(buf, format="PNG", compress_level=1)
     return buf.getvalue()
+
+
+_NPY_HEADERS: dict[tuple, bytes] = {}
+
+
+def npy_bytes_header(shape: tuple[int, ...], dtype=np.float32) -> bytes:
+    """The exact header ``np.save`` writes for a C-ordered array of ``shape`` and ``dtype``
+    (cached: building it is ~0.1 ms of Python per frame, as much as writing a 64-px map)."""
+    key = (tuple(int(n) for n in shape), np.dtype(dtype).str)
+    head = _NPY_HEADERS.get(key)
+    if head is None:
+        probe = np.zeros(key[0], dtype=dtype)
+        buf = io.BytesIO()
+        np.save(buf, probe, allow_pickle=False)
+        head = buf.getvalue()[:-probe.nbytes] if probe.nbytes else buf.getvalue()
+        _NPY_HEADERS[key] = head
+    return head
 
 
 class ShardWriter:
@@ -110,10 +139,13 @@ class ShardWriter:
         self.bytes_written += len(data)
         depth_path = self.stage_dir / index.depth_name(scene_pos, frame, self.depth_format)
         if self.depth_format == "npy":
-            # np.save straight into the file: no in-memory copy of the array (~1 MB at 512 px)
+            # np.save's own bytes (cached header + raw data), written without an extra copy
+            depth = np.ascontiguousarray(depth, dtype=np.float32)
+            head = npy_bytes_header(depth.shape)
             with open(depth_path, "wb") as f:
-                np.save(f, np.ascontiguousarray(depth, dtype=np.float32), allow_pickle=False)
-                self.bytes_written += f.tell()
+                f.write(head)
+                f.write(memoryview(depth).cast("B"))
+            self.bytes_written += len(head) + depth.nbytes
         else:
             from .exr import write_exr_depth
 
