@@ -8,9 +8,11 @@ config and the shard index, so the local pool and a Ray cluster write identical 
 Workers:
 - one renderer and texture bank per process, created lazily INSIDE the worker (spawned, never
   forked: GL state must not be inherited) and reused for every shard the process runs;
-- with several workers per machine each process uses one thread (``LP_NUM_THREADS`` for Mesa's
-  llvmpipe, ``OMP``/``OPENBLAS``/``MKL_NUM_THREADS``), set by the pool initializer before
+- with several workers per machine each process uses one thread (``LP_NUM_THREADS=1`` for
+  Mesa's llvmpipe, ``OMP``/``OPENBLAS``/``MKL_NUM_THREADS``), set by the pool initializer before
   anything imports numpy or OpenGL in that process (so this module imports neither at the top);
+  a run inside the driver process renders in the calling thread (``LP_NUM_THREADS=0``); an
+  exported value wins in both cases (:data:`WORKER_LP_THREADS`, docs/scaling.md);
 - a worker reports errors as values (:class:`TaskReport`), so only a dead process (OOM kill,
   renderer segfault) surfaces as an exception; a local pool broken by a dead worker is rebuilt
   and the shards that were in flight are retried one at a time, so the culprit is identified;
@@ -40,6 +42,10 @@ MAX_SHARD_ATTEMPTS = 3
 EXECUTORS = ("local", "ray")
 THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+#: llvmpipe threads: a pool / Ray worker (one per core) gets 1 (issue 15: 2 workers 1.85x one,
+#: 1.54x with Mesa's default of one thread per core); a run in the driver process renders in
+#: the calling thread (0). An exported LP_NUM_THREADS always wins.
+WORKER_LP_THREADS, IN_PROCESS_LP_THREADS = "1", "0"
 
 
 def default_workers() -> int:
@@ -205,6 +211,14 @@ def execute(job: ShardJob, todo: list[tuple[int, tuple[int, ...]]], sink: Sink, 
 
 
 def run_in_process(job: ShardJob, todo, sink: Sink) -> None:
+    # llvmpipe renders in the calling thread (no rasteriser threads to hand work to and wait
+    # for): the least CPU per frame; measured equal or better than 1, 2 or Mesa's default (one
+    # thread per core) here (docs/scaling.md). Read by Mesa when the first context is made, so
+    # it only takes effect if this process has not rendered yet; a value exported wins, and
+    # ours is removed again afterwards (workers started later by this process get their own).
+    ours = "LP_NUM_THREADS" not in os.environ
+    if ours:
+        os.environ["LP_NUM_THREADS"] = IN_PROCESS_LP_THREADS
     try:
         for shard, res in todo:
             for attempt in range(1, MAX_SHARD_ATTEMPTS + 1):
@@ -219,6 +233,8 @@ def run_in_process(job: ShardJob, todo, sink: Sink) -> None:
                     break
     finally:
         release_worker_state()
+        if ours:
+            os.environ.pop("LP_NUM_THREADS", None)
 
 
 def _died(exc: BaseException) -> str:
@@ -234,7 +250,7 @@ def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
     attempts: dict[int, int] = {s: 0 for s, _ in todo}
     while (queue or suspects) and not sink.aborted:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                   initargs=(worker_env(1), os.getpid()))
+                                   initargs=(worker_env(int(WORKER_LP_THREADS)), os.getpid()))
         running: dict = {}
         broken = False
         try:
