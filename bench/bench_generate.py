@@ -3,7 +3,8 @@
 Run on demand (not a test), pinned to one core, e.g.::
 
     LP_NUM_THREADS=0 taskset -c 0 .venv/bin/python bench/bench_generate.py
-    LP_NUM_THREADS=1 taskset -c 0 .venv/bin/python bench/bench_generate.py --resolutions 64 512
+    LP_NUM_THREADS=0 taskset -c 0 .venv/bin/python bench/bench_generate.py --resolutions 64 512 \
+        --jpeg-encoder pillow simplejpeg
 
 ``LP_NUM_THREADS`` (llvmpipe worker threads) must be set before the process starts; 0 renders
 in the calling thread. fps are frames per second of PROCESS CPU time (all threads), which is
@@ -12,9 +13,12 @@ printed beside them. Each measurement is the best of ``--repeat`` runs.
 
 (a) render-only: the same scenes' meshes built beforehand, every frame rendered.
 (b) end-to-end: ``stillbox_gen.pipeline.generate_shard`` with the real renderer and texture
-    bank into a temp dir: scene sampling, meshing, rendering, JPEG + .npy writing, metadata.
-    If the pipeline is missing, a stand-in loop (render + Pillow JPEG + np.save) is used and
-    the table says so.
+    bank into a temp dir: scene sampling, meshing, rendering, JPEG + .npy writing, metadata;
+    once per ``--jpeg-encoder`` (``output.jpeg_encoder``), interleaved with (a) in every repeat.
+
+Scenes: the ``stillbox`` preset (the calibrated scene model, lit by default, 10 frames a
+scene). The renderer and texture bank are warm for both (a) and (b): start-up is measured by
+bench/bench_startup.py.
 """
 
 from __future__ import annotations
@@ -27,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from stillbox_gen.config import GeneratorConfig
+from stillbox_gen.config import JPEG_ENCODERS
 from stillbox_gen.geometry import intrinsics_from_fov
+from stillbox_gen.presets import preset_config
 from stillbox_gen.render import make_renderer
 
 
@@ -38,9 +43,13 @@ def _timed(fn) -> tuple[float, float]:
     return time.process_time() - c0, time.perf_counter() - w0
 
 
-def _best(fn, repeat: int) -> tuple[float, float]:
-    runs = [_timed(fn) for _ in range(repeat)]
-    return min(r[0] for r in runs), min(r[1] for r in runs)
+def _best_interleaved(fns: dict, repeat: int) -> dict[str, tuple[float, float]]:
+    """Best (CPU, wall) of ``repeat`` runs of each fn, the fns taking turns in every repeat."""
+    runs: dict[str, list] = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            runs[k].append(_timed(fn))
+    return {k: (min(r[0] for r in v), min(r[1] for r in v)) for k, v in runs.items()}
 
 
 def main(argv=None) -> None:
@@ -49,8 +58,9 @@ def main(argv=None) -> None:
     ap.add_argument("--scenes", type=int, default=6)
     ap.add_argument("--frames", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--shading", default=GeneratorConfig().render.shading,
+    ap.add_argument("--shading", default=preset_config("stillbox").render.shading,
                     choices=["flat", "lit"])
+    ap.add_argument("--jpeg-encoder", nargs="+", default=["pillow"], choices=JPEG_ENCODERS)
     args = ap.parse_args(argv)
 
     from stillbox_gen import pipeline
@@ -60,11 +70,14 @@ def main(argv=None) -> None:
     rows = []
     bank = TextureBank.bundled()
     for res in args.resolutions:
-        cfg = GeneratorConfig(num_scenes=args.scenes, seed=0).override({
+        cfgs = {enc: preset_config("stillbox").override({
+            "num_scenes": args.scenes, "seed": 0,
             "render.resolutions": (res,), "render.shading": args.shading,
             "trajectory.num_frames": args.frames, "output.scenes_per_shard": args.scenes,
             "output.split_fractions": (1.0, 0.0, 0.0),  # one shard holds every scene
-        }).validate()
+            "output.jpeg_encoder": enc,
+        }).validate() for enc in args.jpeg_encoder}
+        cfg = cfgs[args.jpeg_encoder[0]]
         renderer = make_renderer(cfg.render, bank.get)
         specs = [pipeline.build_scene(cfg, i, bank) for i in range(args.scenes)]
         scenes = [(scene_meshes(s.scene), s.motion.poses()) for s in specs]
@@ -80,24 +93,30 @@ def main(argv=None) -> None:
                 for T in poses:
                     renderer.render(meshes, T, K, res, res)
 
-        def end_to_end(renderer=renderer, cfg=cfg, res=res):
+        def end_to_end(cfg, renderer=renderer, res=res):
             with tempfile.TemporaryDirectory() as tmp:
                 pipeline.generate_shard(cfg, 0, (res,), Path(tmp), renderer, bank)
 
-        cpu_r, wall_r = _best(render_only, args.repeat)
-        cpu_e, wall_e = _best(end_to_end, args.repeat)
+        fns = {"render": render_only}
+        for enc, c in cfgs.items():
+            fns[enc] = lambda c=c: end_to_end(c)
+        best = _best_interleaved(fns, args.repeat)
         renderer.close()
+        cpu_r, wall_r = best["render"]
         rows.append((res, prims, tris, n_frames / cpu_r, n_frames / wall_r,
-                     n_frames / cpu_e, n_frames / wall_e, cpu_r / cpu_e))
+                     [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0])
+                      for e in cfgs]))
 
     lp = os.environ.get("LP_NUM_THREADS", "unset")
-    print(f"\nshading={args.shading}  LP_NUM_THREADS={lp}  scenes={args.scenes} x "
-          f"{args.frames} frames  backend={renderer.backend}  (fps per CPU-second; wall)\n")
-    print("| px | prims | tris | render-only fps | end-to-end fps | e2e / render |")
-    print("|---:|---:|---:|---:|---:|---:|")
-    for res, prims, tris, fr, wr, fe, we, ratio in rows:
-        print(f"| {res} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | "
-              f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f} |")
+    print(f"\nstillbox preset scenes, shading={args.shading}  LP_NUM_THREADS={lp}  "
+          f"scenes={args.scenes} x {args.frames} frames  backend={renderer.backend}  "
+          f"(fps per CPU-second; wall)\n")
+    head = " | ".join(f"end-to-end fps ({e}) | e2e / render ({e})" for e in args.jpeg_encoder)
+    print(f"| px | prims | tris | render-only fps | {head} |")
+    print("|---:|---:|---:|---:|" + "---:|---:|" * len(args.jpeg_encoder))
+    for res, prims, tris, fr, wr, e2e in rows:
+        cells = " | ".join(f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f}" for fe, we, ratio in e2e)
+        print(f"| {res} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | {cells} |")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,19 @@ __all__ = ["NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig", "
 NOMINAL_DISPLACEMENT = 0.3
 
 
+#: What a saved ``train`` section that lacks these keys meant: the defaults before issue 15.
+LEGACY_TRAIN = {"bf16": False, "channels_last": False}
+
+
+def _train_with_legacy(saved: Any) -> Any:
+    """A saved ``train`` section completed with :data:`LEGACY_TRAIN` (so a config file that
+    predates the fast-path default keeps its fp32 meaning); anything but a dict is passed on
+    for the one-line type error."""
+    if not isinstance(saved, dict):
+        return saved
+    return {**LEGACY_TRAIN, **saved}
+
+
 def _with_legacy(opts_cls, saved: dict[str, Any] | None) -> dict[str, Any]:
     """A saved options dict completed with ``opts_cls.LEGACY_VALUES``: the values that runs
     saved before a field existed actually used (so ``--resume`` / ``eval`` of an old run
@@ -99,8 +112,12 @@ class TrainConfig:
     batch_size: int = option(32, "samples per step and per process")
     seed: int = option(0, "seed of weights init and of the data stream")
     device: str = option("auto", "auto (CUDA when present), cpu, cuda, cuda:N")
-    bf16: bool = option(False, "bf16 autocast for forward and loss")
-    channels_last: bool = option(False, "channels_last memory format")
+    # The fast path is the default (issue 15): the learning check scored bf16 + channels_last
+    # level with fp32 (docs/training.md) and it trains 1.5-2.5x faster on the project's CPUs.
+    # `fit --fp32` (= --no-bf16 --no-channels-last) is the original path. A saved config
+    # without these keys (written before they were defaults) keeps fp32: LEGACY_TRAIN.
+    bf16: bool = option(True, "bf16 autocast for forward and loss (--fp32: off)")
+    channels_last: bool = option(True, "channels_last memory format (--fp32: off)")
     threads: int = option(0, "torch threads per process (0 = default; 1 per rank under CPU DDP)")
     log_every: int = option(20, "steps between scalar logs")
     val_every: int = option(500, "steps between validations (and best.pt updates)")
@@ -154,6 +171,7 @@ class RunConfig:
         opts = data.get("options")
         if not isinstance(opts, (dict, type(None))):
             raise ConfigError(f"run config: options must be a JSON object, got {short(opts)}")
+        data = {**data, "train": _train_with_legacy(data.get("train", {}))}
         sections = {s: from_dict(cls, data.get(s, {}), ConfigError, f"{s}.")
                     for s, cls in zip(RunConfig.SECTIONS, (DataConfig, ModelConfig,
                                                            OptimConfig, TrainConfig),

@@ -46,6 +46,9 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
                    "fit --config A/config.json --out B repeats run A")
     p.add_argument("--init", help="checkpoint whose weights initialise the models "
                    "(progressive resolution: fine-tune a 64 px run at 128 px)")
+    p.add_argument("--fp32", action="store_true",
+                   help="the original fp32 path: no bf16 autocast, no channels_last (the "
+                   "defaults are bf16 + channels_last, as accurate and faster on CPU)")
     for title, cls in SECTIONS.items():
         add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
     add_flags(p, options_class(method), "options")
@@ -84,8 +87,13 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
     args = fit_parser(base.method).parse_args(argv)
     cfg = base
     for title, cls in SECTIONS.items():
-        cfg = cfg.replace(**{title: dataclasses.replace(getattr(cfg, title),
-                                                        **flag_values(args, cls, title))})
+        given = flag_values(args, cls, title)
+        if title == "train" and args.fp32:
+            if given.get("bf16") or given.get("channels_last"):
+                raise UsageError("--fp32 turns bf16 and channels_last off: drop --bf16 / "
+                                 "--channels-last or --fp32")
+            given.update(bf16=False, channels_last=False)
+        cfg = cfg.replace(**{title: dataclasses.replace(getattr(cfg, title), **given)})
     cfg = cfg.replace(options=dataclasses.replace(
         cfg.options, **flag_values(args, type(cfg.options), "options")))
     if args.init:

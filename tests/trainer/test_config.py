@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from stillbox_gen.boundary import UsageError
 from trainer.config import ConfigError, RunConfig
 from trainer.fit_args import build_fit_config
 from trainer.methods.supervised import SupervisedOptions
@@ -49,3 +50,24 @@ def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):
     cfg, _, resume = build_fit_config(["--out", str(run), "--resume", "--max-steps", "9"])
     assert resume and cfg.train.max_steps == 9
     assert cfg.data.frame_shift == 2 and cfg.options.flips is False
+
+
+def test_fast_path_is_the_default_fp32_flag_and_old_configs_keep_fp32(fake_root, tmp_path):
+    out = ["--data", str(fake_root), "--out", str(tmp_path / "r")]
+    cfg, _, _ = build_fit_config(out)
+    assert (cfg.train.bf16, cfg.train.channels_last) == (True, True)
+    cfg, _, _ = build_fit_config([*out, "--fp32"])
+    assert (cfg.train.bf16, cfg.train.channels_last) == (False, False)
+    cfg, _, _ = build_fit_config([*out, "--no-channels-last"])
+    assert (cfg.train.bf16, cfg.train.channels_last) == (True, False)
+    with pytest.raises(UsageError, match="--fp32"):
+        build_fit_config([*out, "--fp32", "--bf16"])
+    # a config saved before the fast path was the default has no such keys: it meant fp32
+    old = RunConfig().to_dict()
+    del old["train"]["bf16"], old["train"]["channels_last"]
+    assert (RunConfig.from_dict(old).train.bf16, RunConfig.from_dict(old).train.channels_last) \
+        == (False, False)
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    cfg, _, _ = build_fit_config([*out, "--config", str(tmp_path / "old.json")])
+    assert cfg.train.bf16 is False
+    assert RunConfig.from_dict(RunConfig().to_dict()).train.bf16 is True  # saved explicitly
