@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# Issue 15's GPU target in one script: run it when a GPU machine is lent (an H100 + 16 cores,
+# ~15 minutes of device time per task in all, 10 minutes per command), dry-run it on the CPU
+# first so it is known to work:
+#
+#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes, about a minute
+#   bench/gpu_run.sh [OUT]               # the GPU run (~9 minutes; FIT_BUDGET_S to change)
+#
+# Phases (each prints a table or a line, all into OUT/gpu_run.log):
+#   0. machine: nvidia-smi, `stillbox-gen doctor` (which GL renderer EGL device 0 is)
+#   1. generation fps per process on the EGL device: bench/bench_generate.py at 64 / 128 px
+#      (render-only and end-to-end, stillbox preset scenes)
+#   2. processes per GPU: `stillbox-gen generate --preset stillbox` with 1, 2, 4, 8, 16 workers
+#      (all on EGL device 0), frames per wall second of each
+#   3. a training step: bench/bench_train.py (fp32 vs the default bf16 + channels_last)
+#   4. time to the published error: `fit --data stream:stillbox:resolution=64` (DepthNet,
+#      scenes rendered on the fly, never written), in chunks of FIT_CHUNK steps; after each
+#      chunk last.pt is scored on HELD held-out scenes (another seed: never streamed) with
+#      `stillbox-train eval`; stops at pose-scale MAE <= 4.65 m (DepthNet's published mean error
+#      at 64 px) or after FIT_BUDGET_S seconds. The time is wall clock from the first `fit`
+#      (cold: worker start-up and the validation scenes included).
+# Never run by the tests. Environment overrides: PY, FIT_BUDGET_S, FIT_CHUNK, FIT_WORKERS,
+# FIT_BATCH, TARGET_MAE.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+DRY=0
+if [[ "${1:-}" == "--dry-run" ]]; then DRY=1; shift; fi
+OUT=${1:-/tmp/stillbox_gpu_run}
+mkdir -p "$OUT"
+LOG="$OUT/gpu_run.log"
+: > "$LOG"
+TARGET_MAE=${TARGET_MAE:-4.65}
+
+if (( DRY )); then  # CPU, tiny: proves every phase runs, measures nothing worth reporting
+  DEVICE=cpu; GEN_RES=(64); GEN_SCENES=2; GEN_FRAMES=3; GEN_REPEAT=1
+  SCALE_SCENES=4; SCALE_WORKERS=(1 2); TRAIN_SCENES=4; TRAIN_STEPS=2
+  HELD=2; VAL_SCENES=2; FIT_CHUNK=${FIT_CHUNK:-3}; FIT_BUDGET_S=${FIT_BUDGET_S:-20}
+  FIT_WORKERS=${FIT_WORKERS:-1}; FIT_BATCH=${FIT_BATCH:-4}
+else
+  DEVICE=cuda; GEN_RES=(64 128); GEN_SCENES=12; GEN_FRAMES=10; GEN_REPEAT=2
+  SCALE_SCENES=160; SCALE_WORKERS=(1 2 4 8 16); TRAIN_SCENES=60; TRAIN_STEPS=20
+  HELD=100; VAL_SCENES=16; FIT_CHUNK=${FIT_CHUNK:-1500}; FIT_BUDGET_S=${FIT_BUDGET_S:-330}
+  FIT_WORKERS=${FIT_WORKERS:-14}; FIT_BATCH=${FIT_BATCH:-32}
+fi
+
+say() { echo "$@" | tee -a "$LOG"; }
+run() { say "\$ $*"; "$@" 2>&1 | tee -a "$LOG"; }
+T_START=$(date +%s)
+
+say "## 0. machine ($(date -u +%FT%TZ), dry_run=$DRY)"
+if command -v nvidia-smi > /dev/null; then run nvidia-smi -L; else say "no nvidia-smi"; fi
+run "$PY" -m stillbox_gen doctor || say "(doctor reported problems)"
+
+say "## 1. generation fps per process (stillbox preset scenes, EGL device 0)"
+ENC=(pillow)
+if "$PY" -c "import simplejpeg" 2> /dev/null; then ENC=(pillow simplejpeg); fi
+run "$PY" bench/bench_generate.py --resolutions "${GEN_RES[@]}" --scenes "$GEN_SCENES" \
+  --frames "$GEN_FRAMES" --repeat "$GEN_REPEAT" --jpeg-encoder "${ENC[@]}"
+
+say "## 2. processes per GPU: stillbox preset, 64 px, $SCALE_SCENES scenes"
+say "| workers | frames / wall s |"
+say "|---:|---:|"
+for w in "${SCALE_WORKERS[@]}"; do
+  rm -rf "$OUT/gen_w$w"
+  line=$("$PY" -m stillbox_gen generate --preset stillbox --scenes "$SCALE_SCENES" \
+    --frames "$GEN_FRAMES" --scenes-per-shard 4 --set output.split_fractions=1,0,0 \
+    --workers "$w" --out "$OUT/gen_w$w" --quiet | tail -1)
+  fps=$(sed -n 's/.*(\([0-9.]*\) frames\/s).*/\1/p' <<< "$line")
+  say "| $w | $fps |"
+  rm -rf "$OUT/gen_w$w"
+done
+
+say "## 3. training step (bench_train: fp32 vs bf16 + channels_last, device $DEVICE)"
+run "$PY" bench/bench_train.py --out "$OUT/bench_train" --scenes "$TRAIN_SCENES" \
+  --steps "$TRAIN_STEPS" --device "$DEVICE"
+
+say "## 4. streaming into fit until pose-scale MAE <= $TARGET_MAE m on $HELD held-out scenes"
+HELD_DIR="$OUT/heldout"
+if [[ ! -f "$HELD_DIR/dataset.json" ]]; then
+  run "$PY" -m stillbox_gen generate --preset stillbox --scenes "$HELD" --seed 987654 \
+    --set output.split_fractions=0,0,1 --out "$HELD_DIR" --quiet
+fi
+RUN_DIR="$OUT/fit"
+rm -rf "$RUN_DIR"
+SPEC="stream:stillbox:resolution=64,val_scenes=$VAL_SCENES"
+T0=$(date +%s)
+steps=0
+reached=no
+say "| steps | wall s since the first fit | held-out MAE (m, pose scale) | Abs Rel |"
+say "|---:|---:|---:|---:|"
+while :; do
+  steps=$((steps + FIT_CHUNK))
+  resume=(); [[ -f "$RUN_DIR/last.pt" ]] && resume=(--resume)
+  "$PY" -m trainer fit --data "$SPEC" --out "$RUN_DIR" "${resume[@]}" --max-steps "$steps" \
+    --batch-size "$FIT_BATCH" --workers "$FIT_WORKERS" --device "$DEVICE" \
+    --val-every "$FIT_CHUNK" --ckpt-every "$FIT_CHUNK" --image-every 0 \
+    --progress-every 30 >> "$LOG" 2>&1
+  "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split test \
+    --device "$DEVICE" --json "$OUT/eval_$steps.json" >> "$LOG" 2>&1
+  read -r mae absrel < <("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
+print(r['mae'], r['abs_rel'])" "$OUT/eval_$steps.json")
+  elapsed=$(( $(date +%s) - T0 ))
+  say "| $steps | $elapsed | $mae | $absrel |"
+  if "$PY" -c "import sys; sys.exit(0 if float(sys.argv[1]) <= float(sys.argv[2]) else 1)" \
+      "$mae" "$TARGET_MAE"; then reached=yes; break; fi
+  if (( elapsed >= FIT_BUDGET_S )); then break; fi
+done
+say "target $TARGET_MAE m reached: $reached after $steps steps, $elapsed s of training wall time"
+say "whole script: $(( $(date +%s) - T_START )) s; log: $LOG"
