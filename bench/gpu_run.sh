@@ -34,7 +34,7 @@ TARGET_MAE=${TARGET_MAE:-4.65}
 
 if (( DRY )); then  # CPU, tiny: proves every phase runs, measures nothing worth reporting
   DEVICE=cpu; GEN_RES=(64); GEN_SCENES=2; GEN_FRAMES=3; GEN_REPEAT=1
-  SCALE_SCENES=4; SCALE_WORKERS=(1 2); TRAIN_SCENES=4; TRAIN_STEPS=2
+  SCALE_SCENES=4; SCALE_WORKERS=(1 2); TRAIN_SCENES=10; TRAIN_STEPS=2
   HELD=2; VAL_SCENES=2; FIT_CHUNK=${FIT_CHUNK:-3}; FIT_BUDGET_S=${FIT_BUDGET_S:-20}
   FIT_WORKERS=${FIT_WORKERS:-1}; FIT_BATCH=${FIT_BATCH:-4}
 else
@@ -44,21 +44,22 @@ else
   FIT_WORKERS=${FIT_WORKERS:-14}; FIT_BATCH=${FIT_BATCH:-32}
 fi
 
-say() { echo "$@" | tee -a "$LOG"; }
-run() { say "\$ $*"; "$@" 2>&1 | tee -a "$LOG"; }
 T_START=$(date +%s)
+say() { echo "$@" | tee -a "$LOG"; }
+phase() { say "$* [t=$(( $(date +%s) - T_START )) s]"; }
+run() { say "\$ $*"; "$@" 2>&1 | tee -a "$LOG"; }
 
-say "## 0. machine ($(date -u +%FT%TZ), dry_run=$DRY)"
+phase "## 0. machine ($(date -u +%FT%TZ), dry_run=$DRY)"
 if command -v nvidia-smi > /dev/null; then run nvidia-smi -L; else say "no nvidia-smi"; fi
 run "$PY" -m stillbox_gen doctor || say "(doctor reported problems)"
 
-say "## 1. generation fps per process (stillbox preset scenes, EGL device 0)"
+phase "## 1. generation fps per process (stillbox preset scenes, EGL device 0)"
 ENC=(pillow)
 if "$PY" -c "import simplejpeg" 2> /dev/null; then ENC=(pillow simplejpeg); fi
 run "$PY" bench/bench_generate.py --resolutions "${GEN_RES[@]}" --scenes "$GEN_SCENES" \
   --frames "$GEN_FRAMES" --repeat "$GEN_REPEAT" --jpeg-encoder "${ENC[@]}"
 
-say "## 2. processes per GPU: stillbox preset, 64 px, $SCALE_SCENES scenes"
+phase "## 2. processes per GPU: stillbox preset, 64 px, $SCALE_SCENES scenes"
 say "| workers | frames / wall s |"
 say "|---:|---:|"
 for w in "${SCALE_WORKERS[@]}"; do
@@ -71,15 +72,16 @@ for w in "${SCALE_WORKERS[@]}"; do
   rm -rf "$OUT/gen_w$w"
 done
 
-say "## 3. training step (bench_train: fp32 vs bf16 + channels_last, device $DEVICE)"
+phase "## 3. training step (bench_train: fp32 vs bf16 + channels_last, device $DEVICE)"
 run "$PY" bench/bench_train.py --out "$OUT/bench_train" --scenes "$TRAIN_SCENES" \
   --steps "$TRAIN_STEPS" --device "$DEVICE"
 
-say "## 4. streaming into fit until pose-scale MAE <= $TARGET_MAE m on $HELD held-out scenes"
+phase "## 4. streaming into fit until pose-scale MAE <= $TARGET_MAE m on $HELD held-out scenes"
 HELD_DIR="$OUT/heldout"
 if [[ ! -f "$HELD_DIR/dataset.json" ]]; then
+  # another seed: none of these scenes is ever streamed; all in the "train" list of this set
   run "$PY" -m stillbox_gen generate --preset stillbox --scenes "$HELD" --seed 987654 \
-    --set output.split_fractions=0,0,1 --out "$HELD_DIR" --quiet
+    --set output.split_fractions=1,0,0 --out "$HELD_DIR" --quiet
 fi
 RUN_DIR="$OUT/fit"
 rm -rf "$RUN_DIR"
@@ -96,7 +98,7 @@ while :; do
     --batch-size "$FIT_BATCH" --workers "$FIT_WORKERS" --device "$DEVICE" \
     --val-every "$FIT_CHUNK" --ckpt-every "$FIT_CHUNK" --image-every 0 \
     --progress-every 30 >> "$LOG" 2>&1
-  "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split test \
+  "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split train \
     --device "$DEVICE" --json "$OUT/eval_$steps.json" >> "$LOG" 2>&1
   read -r mae absrel < <("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
 print(r['mae'], r['abs_rel'])" "$OUT/eval_$steps.json")

@@ -189,7 +189,7 @@ def add_flags(parser: argparse.ArgumentParser, cls: type, title: str,
         tp = types_[f.name]
         help_ = f"{f.metadata.get('help', '')} (default: {f.default})"
         kw: dict[str, Any] = {"default": None, "dest": f"{title}.{f.name}", "help": help_}
-        if tp is bool:
+        if tp is bool or optional_of(tp) is bool:  # `bool | None`: None = decided later
             group.add_argument(name, action=argparse.BooleanOptionalAction, **kw)
             continue
         if typing.get_origin(tp) is tuple:

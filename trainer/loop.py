@@ -36,7 +36,7 @@ from .checkpoint import CheckpointError, load_checkpoint, load_models, save_chec
 from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
 from .data.streaming import make_train_loader, train_datasets
-from .device import resolve_device
+from .device import resolve_device, resolve_fast_path
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
 
@@ -141,9 +141,11 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     continues from ``run_dir/last.pt`` (models, optimiser, schedule, data stream position).
     Returns the last validation results (rank 0; other ranks get {})."""
     run_dir = Path(run_dir)
+    rank, world, local = init_distributed(cfg.train.device)
+    device = resolve_device(cfg.train.device, local)
+    # bf16 / channels_last "auto" decided for this device; config.json records the decision
+    cfg = cfg.replace(train=resolve_fast_path(cfg.train, device))
     t = cfg.train
-    rank, world, local = init_distributed(t.device)
-    device = resolve_device(t.device, local)
     if t.threads:
         torch.set_num_threads(t.threads)
     elif world > 1 and device.type == "cpu":

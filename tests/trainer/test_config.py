@@ -52,17 +52,26 @@ def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):
     assert cfg.data.frame_shift == 2 and cfg.options.flips is False
 
 
-def test_fast_path_is_the_default_fp32_flag_and_old_configs_keep_fp32(fake_root, tmp_path):
+def test_fast_path_auto_by_default_fp32_flag_and_old_configs_keep_fp32(fake_root, tmp_path):
+    import torch
+
+    from trainer.device import cpu_has_native_bf16, fast_path_default, resolve_fast_path
+
     out = ["--data", str(fake_root), "--out", str(tmp_path / "r")]
     cfg, _, _ = build_fit_config(out)
-    assert (cfg.train.bf16, cfg.train.channels_last) == (True, True)
+    assert (cfg.train.bf16, cfg.train.channels_last) == (None, None)  # auto
+    assert RunConfig.from_dict(json.loads(cfg.to_json())) == cfg  # null round-trips
+    auto = resolve_fast_path(cfg.train, torch.device("cpu"))
+    assert auto.bf16 is auto.channels_last is cpu_has_native_bf16() is \
+        fast_path_default(torch.device("cpu"))
     cfg, _, _ = build_fit_config([*out, "--fp32"])
     assert (cfg.train.bf16, cfg.train.channels_last) == (False, False)
-    cfg, _, _ = build_fit_config([*out, "--no-channels-last"])
+    assert resolve_fast_path(cfg.train, torch.device("cpu")) == cfg.train  # explicit: kept
+    cfg, _, _ = build_fit_config([*out, "--bf16", "--no-channels-last"])
     assert (cfg.train.bf16, cfg.train.channels_last) == (True, False)
     with pytest.raises(UsageError, match="--fp32"):
         build_fit_config([*out, "--fp32", "--bf16"])
-    # a config saved before the fast path was the default has no such keys: it meant fp32
+    # a config saved before "auto" existed has no such keys: it meant fp32
     old = RunConfig().to_dict()
     del old["train"]["bf16"], old["train"]["channels_last"]
     assert (RunConfig.from_dict(old).train.bf16, RunConfig.from_dict(old).train.channels_last) \
@@ -70,4 +79,5 @@ def test_fast_path_is_the_default_fp32_flag_and_old_configs_keep_fp32(fake_root,
     (tmp_path / "old.json").write_text(json.dumps(old))
     cfg, _, _ = build_fit_config([*out, "--config", str(tmp_path / "old.json")])
     assert cfg.train.bf16 is False
-    assert RunConfig.from_dict(RunConfig().to_dict()).train.bf16 is True  # saved explicitly
+    with pytest.raises(ConfigError, match="bf16"):
+        RunConfig.from_dict({**RunConfig().to_dict(), "train": {"bf16": "maybe"}})
