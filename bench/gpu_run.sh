@@ -3,7 +3,7 @@
 # ~15 minutes of device time per task in all, 10 minutes per command), dry-run it on the CPU
 # first so it is known to work:
 #
-#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes, about a minute
+#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes: 136 s on a 2-core CPU at load ~8
 #   bench/gpu_run.sh [OUT]               # the GPU run (~9 minutes; FIT_BUDGET_S to change)
 #
 # Phases (each prints a table or a line, all into OUT/gpu_run.log):
@@ -34,12 +34,12 @@ TARGET_MAE=${TARGET_MAE:-4.65}
 
 if (( DRY )); then  # CPU, tiny: proves every phase runs, measures nothing worth reporting
   DEVICE=cpu; GEN_RES=(64); GEN_SCENES=2; GEN_FRAMES=3; GEN_REPEAT=1
-  SCALE_SCENES=4; SCALE_WORKERS=(1 2); TRAIN_SCENES=10; TRAIN_STEPS=2
+  SCALE_SCENES=4; SCALE_WORKERS=(1 2); TRAIN_SCENES=10; TRAIN_STEPS=2; TRAIN_ARGS=(--batch-size 4 --threads 1)
   HELD=2; VAL_SCENES=2; FIT_CHUNK=${FIT_CHUNK:-3}; FIT_BUDGET_S=${FIT_BUDGET_S:-20}
   FIT_WORKERS=${FIT_WORKERS:-1}; FIT_BATCH=${FIT_BATCH:-4}
 else
   DEVICE=cuda; GEN_RES=(64 128); GEN_SCENES=12; GEN_FRAMES=10; GEN_REPEAT=2
-  SCALE_SCENES=160; SCALE_WORKERS=(1 2 4 8 16); TRAIN_SCENES=60; TRAIN_STEPS=20
+  SCALE_SCENES=160; SCALE_WORKERS=(1 2 4 8 16); TRAIN_SCENES=60; TRAIN_STEPS=20; TRAIN_ARGS=()
   HELD=100; VAL_SCENES=16; FIT_CHUNK=${FIT_CHUNK:-1500}; FIT_BUDGET_S=${FIT_BUDGET_S:-330}
   FIT_WORKERS=${FIT_WORKERS:-14}; FIT_BATCH=${FIT_BATCH:-32}
 fi
@@ -51,7 +51,8 @@ run() { say "\$ $*"; "$@" 2>&1 | tee -a "$LOG"; }
 
 phase "## 0. machine ($(date -u +%FT%TZ), dry_run=$DRY)"
 if command -v nvidia-smi > /dev/null; then run nvidia-smi -L; else say "no nvidia-smi"; fi
-run "$PY" -m stillbox_gen doctor || say "(doctor reported problems)"
+if (( DRY )); then say "doctor skipped in the dry run (tests cover it; ~30 s on a busy CPU)"
+else run "$PY" -m stillbox_gen doctor || say "(doctor reported problems)"; fi
 
 phase "## 1. generation fps per process (stillbox preset scenes, EGL device 0)"
 ENC=(pillow)
@@ -74,7 +75,7 @@ done
 
 phase "## 3. training step (bench_train: fp32 vs bf16 + channels_last, device $DEVICE)"
 run "$PY" bench/bench_train.py --out "$OUT/bench_train" --scenes "$TRAIN_SCENES" \
-  --steps "$TRAIN_STEPS" --device "$DEVICE"
+  --steps "$TRAIN_STEPS" --device "$DEVICE" "${TRAIN_ARGS[@]}"
 
 phase "## 4. streaming into fit until pose-scale MAE <= $TARGET_MAE m on $HELD held-out scenes"
 HELD_DIR="$OUT/heldout"
@@ -101,7 +102,7 @@ while :; do
   "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split train \
     --device "$DEVICE" --json "$OUT/eval_$steps.json" >> "$LOG" 2>&1
   read -r mae absrel < <("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
-print(r['mae'], r['abs_rel'])" "$OUT/eval_$steps.json")
+print(f"{r['mae']:.3f} {r['abs_rel']:.3f}")" "$OUT/eval_$steps.json")
   elapsed=$(( $(date +%s) - T0 ))
   say "| $steps | $elapsed | $mae | $absrel |"
   if "$PY" -c "import sys; sys.exit(0 if float(sys.argv[1]) <= float(sys.argv[2]) else 1)" \
