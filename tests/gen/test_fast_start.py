@@ -126,3 +126,34 @@ def test_user_photo_edit_is_a_new_cache_entry(tmp_path):
         "user:a.png")
     assert first[0, 0].tolist() == [200, 10, 10] and second[0, 0].tolist() == [10, 200, 10]
     assert len(list(cache.glob("*.rgb"))) == 2
+
+
+def test_jpeg_encoders_deterministic_close_and_validated(monkeypatch):
+    import importlib.util
+    import io
+
+    from PIL import Image
+
+    from stillbox_gen.config import ConfigError, GeneratorConfig, OutputConfig
+    from stillbox_gen.writer import encode_image, npy_bytes_header
+
+    rng = np.random.default_rng(0)
+    rgb = (rng.random((64, 64, 3)) * 40 + np.linspace(0, 200, 64)[:, None, None]).astype(np.uint8)
+    pil = encode_image(rgb, OutputConfig())
+    assert pil == encode_image(rgb.copy(), OutputConfig())
+    if importlib.util.find_spec("simplejpeg") is not None:
+        fast = OutputConfig(jpeg_encoder="simplejpeg")
+        a, b = encode_image(rgb, fast), encode_image(rgb.copy(), fast)
+        assert a == b and a != pil  # deterministic, and another encoder's bytes
+        err = [np.abs(np.asarray(Image.open(io.BytesIO(x)), np.float64) - rgb).mean()
+               for x in (a, pil)]  # same settings: as faithful (7.7 levels on this noise)
+        assert abs(err[0] - err[1]) < 0.05 * err[1] and abs(len(a) - len(pil)) < 0.02 * len(pil)
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(ConfigError, match="pip install simplejpeg"):
+        GeneratorConfig().override({"output.jpeg_encoder": "simplejpeg"}).validate()
+    with pytest.raises(ConfigError, match="jpeg_encoder"):
+        GeneratorConfig().override({"output.jpeg_encoder": "turbo"}).validate()
+    depth = rng.random((7, 5)).astype(np.float32)
+    buf = io.BytesIO()
+    np.save(buf, depth, allow_pickle=False)
+    assert buf.getvalue() == npy_bytes_header(depth.shape) + depth.tobytes()
