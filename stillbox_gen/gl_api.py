@@ -15,6 +15,11 @@ from __future__ import annotations
 import ctypes
 from ctypes import c_char_p, c_float, c_int, c_ssize_t, c_ubyte, c_uint, c_void_p
 
+#: shared-library names tried in order (render.py probes them; gl_platform loads them)
+EGL_LIBS = ("libEGL.so.1", "libEGL.so")
+GL_LIBS = ("libOpenGL.so.0", "libGL.so.1", "libOpenGL.so", "libGL.so")
+OSMESA_LIBS = ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")
+
 GLenum = GLuint = GLbitfield = c_uint
 GLint = GLsizei = c_int
 GLboolean = c_ubyte

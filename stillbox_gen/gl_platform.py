@@ -72,10 +72,8 @@ class _EGLContext:
     """Surfaceless EGL context (GL 4.1 core) on one EGL device, through ctypes only."""
 
     def __init__(self, device_index: int | None):
-        from .render import EGL_LIBS, GL_LIBS
-
-        _load_first(GL_LIBS)  # GLVND: the GL dispatch library must be loaded for EGL's GL
-        self._egl = egl = A.load_egl(_load_first(EGL_LIBS))
+        _load_first(A.GL_LIBS)  # GLVND: the GL dispatch library must be loaded for EGL's GL
+        self._egl = egl = A.load_egl(_load_first(A.EGL_LIBS))
         display = self._display(egl, 0 if device_index is None else int(device_index))
         major, minor = ctypes.c_int(), ctypes.c_int()
         if not display or not egl.eglInitialize(display, ctypes.byref(major),
@@ -148,9 +146,7 @@ class _OSMesaContext:
     """OSMesa context (GL 3.3 core) bound to a 1x1 RGBA buffer (we render into FBOs)."""
 
     def __init__(self):
-        from .render import OSMESA_LIBS
-
-        self._lib = lib = A.load_osmesa(_load_first(OSMESA_LIBS))
+        self._lib = lib = A.load_osmesa(_load_first(A.OSMESA_LIBS))
         attrs = A.int_array([
             A.OSMESA_FORMAT, A.GL_RGBA, A.OSMESA_DEPTH_BITS, 24,
             A.OSMESA_PROFILE, A.OSMESA_CORE_PROFILE,
@@ -197,9 +193,7 @@ class _PyrenderContext:
         self._platform.init_context()
         if backend == "osmesa" and not self._platform._context:
             raise ContextError("OSMesaCreateContextAttribs returned NULL")
-        from .render import EGL_LIBS, OSMESA_LIBS
-
-        lib = _load_first(EGL_LIBS if backend == "egl" else OSMESA_LIBS)
+        lib = _load_first(A.EGL_LIBS if backend == "egl" else A.OSMESA_LIBS)
         self.get_proc = (A.load_egl(lib).eglGetProcAddress if backend == "egl"
                          else A.load_osmesa(lib).OSMesaGetProcAddress)
 

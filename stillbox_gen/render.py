@@ -27,16 +27,15 @@ from typing import Protocol
 
 import numpy as np
 
+# Library names probed for each backend (module-level names here so tests can simulate a
+# missing one; defined in gl_api, the lowest layer, from which the GL side loads them).
+from .gl_api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
+
 BACKENDS = ("auto", "egl", "osmesa")
 SHADINGS = ("flat", "lit")
 
 #: OpenCV camera axes -> OpenGL camera axes (y up, z backward): ``T_cam_gl``.
 T_CAM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
-
-# Library names probed for each backend (module-level so tests can simulate a missing one).
-EGL_LIBS = ("libEGL.so.1", "libEGL.so")
-GL_LIBS = ("libOpenGL.so.0", "libGL.so.1", "libOpenGL.so", "libGL.so")
-OSMESA_LIBS = ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")
 
 EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"
 OSMESA_PACKAGES = "libosmesa6"

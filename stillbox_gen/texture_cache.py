@@ -36,9 +36,8 @@ def _code() -> str:
     if _code_digest is None:
         import PIL
 
-        from . import textures
-
-        h = hashlib.sha256(Path(textures.__file__).read_bytes())
+        # textures.py sits next to this file (read, not imported: it imports this module)
+        h = hashlib.sha256(Path(__file__).with_name("textures.py").read_bytes())
         h.update(PIL.__version__.encode())
         _code_digest = h.hexdigest()
     return _code_digest
