@@ -28,11 +28,13 @@ def make_bank(cfg: GeneratorConfig, cache_dir=None):
 
 def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):
     """``"pyrender"`` (EGL/OSMesa, on EGL device ``device_index``; settings from
-    ``cfg.render``, textures from ``bank``) or ``"fake"`` (no GL)."""
+    ``cfg.render``, textures from ``bank``, mipmaps cached next to the bank's texels) or
+    ``"fake"`` (no GL)."""
     if kind == "fake":
         from .render_fake import FakeRenderer
 
         return FakeRenderer()
     from .render import make_renderer as make_gl_renderer
 
-    return make_gl_renderer(cfg.render, bank.get, device_index=device_index)
+    return make_gl_renderer(cfg.render, bank.get, device_index=device_index,
+                            cache_dir=getattr(bank, "cache_dir", None))

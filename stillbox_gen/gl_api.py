@@ -37,6 +37,9 @@ GL_UNPACK_ALIGNMENT = 0x0CF5
 GL_PACK_ALIGNMENT = 0x0D05
 GL_TEXTURE_2D = 0x0DE1
 GL_TEXTURE_BORDER_COLOR = 0x1004
+GL_VENDOR = 0x1F00
+GL_RENDERER = 0x1F01
+GL_VERSION = 0x1F02
 GL_UNSIGNED_BYTE = 0x1401
 GL_UNSIGNED_INT = 0x1405
 GL_FLOAT = 0x1406
@@ -53,6 +56,8 @@ GL_TEXTURE_WRAP_S = 0x2802
 GL_TEXTURE_WRAP_T = 0x2803
 GL_REPEAT = 0x2901
 GL_RGBA8 = 0x8058
+GL_TEXTURE_BASE_LEVEL = 0x813C
+GL_TEXTURE_MAX_LEVEL = 0x813D
 GL_MULTISAMPLE = 0x809D
 GL_DEPTH_COMPONENT24 = 0x81A6
 GL_R32F = 0x822E
@@ -76,6 +81,7 @@ GL_RENDERBUFFER = 0x8D41
 # name -> (restype, argtypes)
 _GL_FUNCS: dict[str, tuple] = {
     "glGetError": (GLenum, ()),
+    "glGetString": (c_char_p, (GLenum,)),
     "glFinish": (None, ()),
     "glPixelStorei": (None, (GLenum, GLint)),
     "glEnable": (None, (GLenum,)),
@@ -122,6 +128,7 @@ _GL_FUNCS: dict[str, tuple] = {
     "glBindTexture": (None, (GLenum, GLuint)),
     "glTexImage2D": (None, (GLenum, GLint, GLint, GLsizei, GLsizei, GLint, GLenum, GLenum, P)),
     "glGenerateMipmap": (None, (GLenum,)),
+    "glGetTexImage": (None, (GLenum, GLint, GLenum, GLenum, P)),
     "glTexParameteri": (None, (GLenum, GLenum, GLint)),
     "glTexParameterfv": (None, (GLenum, GLenum, P)),
     # framebuffers and readback

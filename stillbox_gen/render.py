@@ -263,6 +263,8 @@ class PyrenderRenderer:
     world-fixed lights, :mod:`stillbox_gen.lighting`; view-independent, so brightness constancy
     holds in both modes). z_near / z_far: clip planes, metres.
     device_index: EGL device (GPU) to use; None = env ``EGL_DEVICE_ID`` or 0.
+    cache_dir: folder for the driver's mipmap chains (:mod:`texture_cache`; a run passes
+    ``<out>/.stillbox/textures``), None = generate mipmaps in every process.
     cull_back_faces: skip back faces (~1.5x faster on llvmpipe). Relies on the MeshData
     contract: faces counter-clockwise seen from the front (outside; walls: inside the box),
     checked on sampled scenes by tests/gen/test_depth_raycast.py.
@@ -282,6 +284,7 @@ class PyrenderRenderer:
         device_index: int | None = None,
         max_textures: int = 256,
         cull_back_faces: bool = True,
+        cache_dir=None,
     ):
         if shading not in SHADINGS:
             raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
@@ -298,6 +301,11 @@ class PyrenderRenderer:
         self.device_index = device_index
         self.max_textures = int(max_textures)
         self.cull_back_faces = bool(cull_back_faces)
+        self.mip_cache = None  # texture_cache.TextureCache of the driver's mipmap chains
+        if cache_dir is not None:
+            from .texture_cache import TextureCache
+
+            self.mip_cache = TextureCache(cache_dir)
         self._gl = None
         self._clip_cache: dict[tuple, np.ndarray] = {}
 
@@ -374,9 +382,10 @@ class PyrenderRenderer:
 
 
 def make_renderer(
-    render_cfg, textures: Callable[[str], np.ndarray], device_index: int | None = None
+    render_cfg, textures: Callable[[str], np.ndarray], device_index: int | None = None,
+    cache_dir=None,
 ) -> PyrenderRenderer:
-    """A :class:`PyrenderRenderer` from a ``config.RenderConfig``."""
+    """A :class:`PyrenderRenderer` from a ``config.RenderConfig`` (``cache_dir``: mipmaps)."""
     return PyrenderRenderer(
         textures,
         shading=render_cfg.shading,
@@ -385,4 +394,5 @@ def make_renderer(
         z_far=render_cfg.z_far,
         ambient=render_cfg.ambient,
         device_index=device_index,
+        cache_dir=cache_dir,
     )

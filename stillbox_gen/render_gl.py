@@ -5,10 +5,11 @@ It imports nothing from :mod:`stillbox_gen.render` (which imports it lazily): th
 matrices, ``T_cam_world`` and ``clip_from_cam``.
 
 Follows pyrender where it is right (its EGL/OSMesa context attributes and its mipmapped texture
-upload, both redone here with PyOpenGL so a worker never imports pyrender, trimesh or scipy —
-:mod:`stillbox_gen.gl_platform`, pyrender's platforms as the fallback; its IntrinsicsCamera
-projection formula) and replaces its ``Renderer`` forward pass with a lean one, because that
-pass is where pyrender's problems on these machines are (DESIGN §6, docs/rendering.md):
+upload, both redone with ctypes so a worker never imports pyrender, trimesh, scipy or
+PyOpenGL — :mod:`gl_platform` with pyrender's platforms as the fallback, :mod:`gl_objects`,
+:mod:`gl_api`; its IntrinsicsCamera projection formula) and replaces its ``Renderer``
+forward pass with a lean one, because that pass is where pyrender's problems on these
+machines are (DESIGN §6, docs/rendering.md):
 
 - MSAA: pyrender draws into a hard-coded 4x multisample framebuffer and blits depth from one
   sample, so ~3 % of edge pixels get a depth that does not match their (antialiased) colour.
@@ -34,7 +35,6 @@ pass is where pyrender's problems on these machines are (DESIGN §6, docs/render
 from __future__ import annotations
 
 import atexit
-import ctypes
 import os
 import weakref
 from collections import OrderedDict
@@ -48,6 +48,7 @@ assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_P
 
 from . import gl_api as A  # noqa: E402
 from .gl_api import GLFunctions  # noqa: E402
+from .gl_objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .gl_platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
@@ -128,7 +129,7 @@ class GLContext:
         # A bound VAO is needed while validating the program (core profile).
         self._dummy_vao = gl.gen(gl.glGenVertexArrays, 1)[0]
         gl.glBindVertexArray(self._dummy_vao)
-        self._program = _compile_program(_VERTEX, frag)
+        self._program = compile_program(gl, _VERTEX, frag)
         gl.glBindVertexArray(0)
         self._loc = {
             n: gl.glGetUniformLocation(self._program, n.encode())
@@ -154,6 +155,7 @@ class GLContext:
         self._scene_ref = None  # strong ref: the dict's id cannot be reused while cached
         self._scene_sig = None
         self._draws: list[tuple[int, int, int, int, int]] = []  # tex, vao, vbo, ebo, count
+        self._driver_id: str | None = None
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
         self._check("context setup")
@@ -257,7 +259,7 @@ class GLContext:
             self._texture(tid)
         self._evict_textures(keep=set(ids))
         for tid, mesh in meshes.items():
-            vao, vbo, ebo, count = _upload_mesh(mesh)
+            vao, vbo, ebo, count = upload_mesh(gl, mesh)
             self._draws.append((self._textures[tid], vao, vbo, ebo, count))
         gl.glBindVertexArray(0)
         gl.glUseProgram(self._program)
@@ -282,8 +284,16 @@ class GLContext:
             raise ValueError(
                 f"texture {tid!r}: expected (H, W, 3) uint8, got {img.shape} {img.dtype}"
             )
-        self._textures[tid] = _upload_texture(img)
+        self._textures[tid] = upload_texture(gl, img, self.owner.mip_cache, self._driver())
         return self._textures[tid]
+
+    def _driver(self) -> str:
+        """``vendor | renderer | version`` of this context (keys the cached mipmaps)."""
+        if self._driver_id is None:
+            self._driver_id = " | ".join(
+                (gl.glGetString(e) or b"?").decode(errors="replace")
+                for e in (A.GL_VENDOR, A.GL_RENDERER, A.GL_VERSION))
+        return self._driver_id
 
     def _evict_textures(self, keep: set):
         cap = max(self.owner.max_textures, len(keep))
@@ -333,89 +343,3 @@ class GLContext:
             self._platform.close()  # never eglTerminate: the display is shared
             if _current is self:
                 _current = None
-
-
-def _compile_program(vertex: str, fragment: str) -> int:
-    """Compile, link and validate a program (what PyOpenGL's ``shaders.compileProgram`` does);
-    RuntimeError with the driver's log on failure."""
-    shaders = []
-    for src, kind in ((vertex, A.GL_VERTEX_SHADER), (fragment, A.GL_FRAGMENT_SHADER)):
-        sh = gl.glCreateShader(kind)
-        text = ctypes.c_char_p(src.encode())
-        gl.glShaderSource(sh, 1, ctypes.addressof(text), None)
-        gl.glCompileShader(sh)
-        if not _status(gl.glGetShaderiv, sh, A.GL_COMPILE_STATUS):
-            raise RuntimeError(f"shader compile failure: {_log(gl.glGetShaderInfoLog, sh)}")
-        shaders.append(sh)
-    prog = gl.glCreateProgram()
-    for sh in shaders:
-        gl.glAttachShader(prog, sh)
-    gl.glLinkProgram(prog)
-    if not _status(gl.glGetProgramiv, prog, A.GL_LINK_STATUS):
-        raise RuntimeError(f"program link failure: {_log(gl.glGetProgramInfoLog, prog)}")
-    gl.glValidateProgram(prog)
-    if not _status(gl.glGetProgramiv, prog, A.GL_VALIDATE_STATUS):
-        raise RuntimeError(f"program validation failure: {_log(gl.glGetProgramInfoLog, prog)}")
-    for sh in shaders:
-        gl.glDeleteShader(sh)
-    return int(prog)
-
-
-def _status(fn, obj: int, what: int) -> int:
-    v = ctypes.c_int(0)
-    fn(obj, what, ctypes.addressof(v))
-    return v.value
-
-
-def _log(fn, obj: int) -> str:
-    buf = ctypes.create_string_buffer(4096)
-    fn(obj, len(buf), None, buf)
-    return buf.value.decode(errors="replace").strip()
-
-
-def _upload_texture(img: np.ndarray) -> int:
-    """``(H, W, 3) uint8`` (row 0 = top = v 1) -> a new mipmapped GL_RGB texture name, exactly as
-    pyrender's ``Texture._add_to_context`` uploads it (rows flipped, so image row 0 lands at
-    t = 1; trilinear, REPEAT, border 255 as pyrender passes it), so frames are the same bytes
-    as with pyrender (checked against a dataset made with the pyrender-based code)."""
-    tex = gl.gen(gl.glGenTextures, 1)[0]
-    gl.glBindTexture(A.GL_TEXTURE_2D, tex)
-    data = np.ascontiguousarray(img[::-1])
-    h, w = img.shape[:2]
-    gl.glTexImage2D(A.GL_TEXTURE_2D, 0, A.GL_RGB, w, h, 0, A.GL_RGB, A.GL_UNSIGNED_BYTE,
-                    data.ctypes.data)
-    gl.glGenerateMipmap(A.GL_TEXTURE_2D)
-    for name, value in ((A.GL_TEXTURE_MAG_FILTER, A.GL_LINEAR),
-                        (A.GL_TEXTURE_MIN_FILTER, A.GL_LINEAR_MIPMAP_LINEAR),
-                        (A.GL_TEXTURE_WRAP_S, A.GL_REPEAT),
-                        (A.GL_TEXTURE_WRAP_T, A.GL_REPEAT)):
-        gl.glTexParameteri(A.GL_TEXTURE_2D, name, value)
-    border = np.full(4, 255.0, np.float32)
-    gl.glTexParameterfv(A.GL_TEXTURE_2D, A.GL_TEXTURE_BORDER_COLOR, border.ctypes.data)
-    gl.glBindTexture(A.GL_TEXTURE_2D, 0)
-    return tex
-
-
-def _upload_mesh(mesh) -> tuple[int, int, int, int]:
-    """Interleaved ``position(3) uv(2) light(1)`` float32 VBO + uint32 EBO in a new VAO
-    (``light`` = 1 where the mesh has none; normals are not needed: lighting is per vertex)."""
-    pos = np.asarray(mesh.positions, dtype=np.float32)
-    uv = np.asarray(mesh.uv, dtype=np.float32)
-    light = getattr(mesh, "light", None)
-    light = np.ones(len(pos), np.float32) if light is None else np.asarray(light, np.float32)
-    faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
-    if (not (pos.shape[0] == uv.shape[0] == light.shape[0])
-            or faces.ndim != 2 or faces.shape[1] != 3):
-        raise ValueError(f"bad mesh shapes {pos.shape} {uv.shape} {light.shape} {faces.shape}")
-    data = np.ascontiguousarray(np.hstack([pos, uv, light[:, None]]), dtype=np.float32)
-    vao = gl.gen(gl.glGenVertexArrays, 1)[0]
-    gl.glBindVertexArray(vao)
-    vbo, ebo = gl.gen(gl.glGenBuffers, 2)
-    gl.glBindBuffer(A.GL_ARRAY_BUFFER, vbo)
-    gl.glBufferData(A.GL_ARRAY_BUFFER, data.nbytes, data.ctypes.data, A.GL_STATIC_DRAW)
-    for loc, size, offset in ((0, 3, 0), (1, 2, 12), (2, 1, 20)):
-        gl.glEnableVertexAttribArray(loc)
-        gl.glVertexAttribPointer(loc, size, A.GL_FLOAT, A.GL_FALSE, 24, offset)
-    gl.glBindBuffer(A.GL_ELEMENT_ARRAY_BUFFER, ebo)
-    gl.glBufferData(A.GL_ELEMENT_ARRAY_BUFFER, faces.nbytes, faces.ctypes.data, A.GL_STATIC_DRAW)
-    return int(vao), int(vbo), int(ebo), int(faces.size)

@@ -14,6 +14,12 @@ little-endian). A file of the wrong length or CRC (truncated, corrupt) is ignore
 Writes are atomic (temp name + rename), so workers sharing the folder never see half a file.
 Where: ``<dataset>/.stillbox/textures/`` for a generation run (the project's own state folder,
 see :mod:`ownership`); no cache where no folder is given (streams, tests).
+
+The renderer keeps its texture mipmaps here too (:func:`mipmap_key`): the driver's own chain
+from ``glGenerateMipmap``, read back once and re-uploaded level by level by later processes,
+so the texels sampled are the same bytes. On llvmpipe the first ``glGenerateMipmap`` of a
+process JIT-compiles a blit shader, ~0.15-0.2 s of CPU; the key includes the GL vendor,
+renderer and version strings (another driver, another chain).
 """
 
 from __future__ import annotations
@@ -63,18 +69,24 @@ class TextureCache:
         return self.folder / f"{key}.rgb"
 
     def get(self, key: str, size: int) -> np.ndarray | None:
-        n = size * size * 3
+        raw = self.get_bytes(key, size * size * 3)
+        return None if raw is None else np.frombuffer(raw, np.uint8).reshape(size, size, 3)
+
+    def put(self, key: str, img: np.ndarray) -> None:
+        self.put_bytes(key, np.ascontiguousarray(img, np.uint8).tobytes())
+
+    def get_bytes(self, key: str, n: int) -> bytes | None:
+        """The ``n`` bytes stored under ``key``, or None (missing, wrong length, bad CRC)."""
         try:
             data = self._path(key).read_bytes()
         except OSError:
             return None
         if len(data) != n + 4 or zlib.crc32(data[:n]) != int.from_bytes(data[n:], "little"):
             return None  # truncated or corrupt: the caller rebuilds and rewrites it
-        return np.frombuffer(data, np.uint8, count=n).reshape(size, size, 3)
+        return data[:n]
 
-    def put(self, key: str, img: np.ndarray) -> None:
+    def put_bytes(self, key: str, raw: bytes) -> None:
         """Best effort: a read-only or full disk only costs the rebuild next time."""
-        raw = np.ascontiguousarray(img, np.uint8).tobytes()
         path = self._path(key)
         tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
         try:
@@ -87,3 +99,12 @@ class TextureCache:
                 tmp.unlink()
             except OSError:
                 pass
+
+
+def mipmap_key(img: np.ndarray, renderer: str) -> str:
+    """Key of the mipmap chain the GL driver ``renderer`` (vendor | renderer | version string)
+    generated for texels ``img`` (as uploaded, rows already flipped)."""
+    h = hashlib.sha256(b"mipmaps\x00" + renderer.encode() + b"\x00")
+    h.update(repr(img.shape).encode())
+    h.update(np.ascontiguousarray(img).tobytes())
+    return h.hexdigest()

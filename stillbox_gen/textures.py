@@ -331,6 +331,11 @@ class TextureBank:
         return self._ids
 
     @property
+    def cache_dir(self) -> Path | None:
+        """The on-disk texel cache folder (:mod:`texture_cache`), None without one."""
+        return None if self._disk is None else self._disk.folder
+
+    @property
     def size(self) -> int:
         """Side length in texels of every texture :meth:`get` returns."""
         return self._size

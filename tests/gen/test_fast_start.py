@@ -157,3 +157,34 @@ def test_jpeg_encoders_deterministic_close_and_validated(monkeypatch):
     buf = io.BytesIO()
     np.save(buf, depth, allow_pickle=False)
     assert buf.getvalue() == npy_bytes_header(depth.shape) + depth.tobytes()
+
+
+def test_cached_mipmaps_render_the_same_bytes(tmp_path, monkeypatch):
+    """The driver's mipmap chains, read back once and re-uploaded level by level by a later
+    context, sample to the same frames as glGenerateMipmap; a corrupt chain is regenerated."""
+    cfg, bank, meshes, poses = _scene(64)
+    K = intrinsics_from_fov(64, 64, cfg.render.hfov_deg)
+    frames, generated = [], []
+    for cache in (None, tmp_path, tmp_path, tmp_path):  # none, cold, warm, after corruption
+        r = make_renderer(cfg.render, bank.get, cache_dir=cache)
+        r._context()
+        from stillbox_gen import render_gl  # the platform is set now
+
+        real = render_gl.gl.glGenerateMipmap
+        calls = []
+        monkeypatch.setattr(render_gl.gl, "glGenerateMipmap",
+                            lambda target, real=real, calls=calls: (calls.append(1), real(target)))
+        frames.append(r.render_sequence(meshes, poses, K, 64, 64))
+        monkeypatch.undo()
+        generated.append(len(calls))
+        r.close()
+        chains = sorted(tmp_path.glob("*.rgb"))
+        if len(frames) == 3:  # corrupt one chain for the last round
+            raw = bytearray(chains[0].read_bytes())
+            raw[7] ^= 1
+            chains[0].write_bytes(bytes(raw))
+    assert generated == [len(meshes), len(meshes), 0, 1]
+    assert len(chains) == len(meshes)
+    for f in frames[1:]:
+        for a, b in zip(frames[0], f, strict=True):
+            np.testing.assert_array_equal(a, b)
