@@ -3,7 +3,7 @@
 # ~15 minutes of device time per task in all, 10 minutes per command), dry-run it on the CPU
 # first so it is known to work:
 #
-#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes: 136 s on a 2-core CPU at load ~8
+#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes: 52 s on a quiet 2-core CPU (136 s at load ~8)
 #   bench/gpu_run.sh [OUT]               # the GPU run (~9 minutes; FIT_BUDGET_S to change)
 #
 # Phases (each prints a table or a line, all into OUT/gpu_run.log):
@@ -102,7 +102,7 @@ while :; do
   "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split train \
     --device "$DEVICE" --json "$OUT/eval_$steps.json" >> "$LOG" 2>&1
   read -r mae absrel < <("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
-print(f"{r['mae']:.3f} {r['abs_rel']:.3f}")" "$OUT/eval_$steps.json")
+print('%.3f %.3f' % (r['mae'], r['abs_rel']))" "$OUT/eval_$steps.json")
   elapsed=$(( $(date +%s) - T0 ))
   say "| $steps | $elapsed | $mae | $absrel |"
   if "$PY" -c "import sys; sys.exit(0 if float(sys.argv[1]) <= float(sys.argv[2]) else 1)" \
