@@ -73,7 +73,8 @@ def throughput(args) -> list[dict]:
             if ex == "ray" and not ray_ok:
                 continue
             if ex == "ray":  # warm the Ray workers (imports, GL) like the pool's first shards
-                gen(cfg.override({"num_scenes": 4, "output.scenes_per_shard": 1}), 2, "ray")
+                gen(cfg.override({"num_scenes": 4, "output.scenes_per_shard": 1,
+                                  "output.split_fractions": (1.0, 0.0, 0.0)}), 2, "ray")
             s, wall = gen(cfg, workers, ex)
             # steady state: frames per second of shard work, `workers` shards at a time
             steady = s.frames / (s.shard_seconds / workers)
