@@ -13,24 +13,28 @@ from .config import GeneratorConfig
 RENDERERS = ("pyrender", "fake")
 
 
-def make_bank(cfg: GeneratorConfig):
+def make_bank(cfg: GeneratorConfig, cache_dir=None):
     """The :class:`stillbox_gen.textures.TextureBank` of ``cfg``: the user's photos only with
     ``output.textures_dir`` (like the original: photos, no procedural textures), else the
-    bundled bank."""
+    bundled bank. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`; a run passes
+    ``<out>/.stillbox/textures``), None for none."""
     from .textures import TextureBank
 
     if cfg.output.textures_dir:
-        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0)
-    return TextureBank.bundled()
+        return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0,
+                                    cache_dir=cache_dir)
+    return TextureBank.bundled(cache_dir=cache_dir)
 
 
 def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):
     """``"pyrender"`` (EGL/OSMesa, on EGL device ``device_index``; settings from
-    ``cfg.render``, textures from ``bank``) or ``"fake"`` (no GL)."""
+    ``cfg.render``, textures from ``bank``, mipmaps cached next to the bank's texels) or
+    ``"fake"`` (no GL)."""
     if kind == "fake":
         from .render_fake import FakeRenderer
 
         return FakeRenderer()
     from .render import make_renderer as make_gl_renderer
 
-    return make_gl_renderer(cfg.render, bank.get, device_index=device_index)
+    return make_gl_renderer(cfg.render, bank.get, device_index=device_index,
+                            cache_dir=getattr(bank, "cache_dir", None))

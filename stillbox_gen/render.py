@@ -27,16 +27,15 @@ from typing import Protocol
 
 import numpy as np
 
+# Library names probed for each backend (module-level names here so tests can simulate a
+# missing one; defined in gl_api, the lowest layer, from which the GL side loads them).
+from .gl_api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
+
 BACKENDS = ("auto", "egl", "osmesa")
 SHADINGS = ("flat", "lit")
 
 #: OpenCV camera axes -> OpenGL camera axes (y up, z backward): ``T_cam_gl``.
 T_CAM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
-
-# Library names probed for each backend (module-level so tests can simulate a missing one).
-EGL_LIBS = ("libEGL.so.1", "libEGL.so")
-GL_LIBS = ("libOpenGL.so.0", "libGL.so.1", "libOpenGL.so", "libGL.so")
-OSMESA_LIBS = ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")
 
 EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0"
 OSMESA_PACKAGES = "libosmesa6"
@@ -207,7 +206,8 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
     """Resolve ``"auto" | "egl" | "osmesa"`` (env ``STILLBOX_GL`` overrides ``auto``) to a
     working backend, or raise :class:`RendererUnavailable`.
 
-    If OpenGL was already imported in this process, its platform is the only possible one."""
+    If a GL platform was already loaded in this process (our GL side, :mod:`render_gl`, or
+    PyOpenGL), its platform is the only possible one."""
     if requested not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {requested!r}")
     if requested == "auto":
@@ -215,7 +215,8 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
         if requested not in BACKENDS:
             raise RendererUnavailable(f"STILLBOX_GL={requested!r}: choose egl or osmesa")
     current = os.environ.get("PYOPENGL_PLATFORM")
-    if "OpenGL" in sys.modules and current in ("egl", "osmesa"):
+    loaded = "OpenGL" in sys.modules or f"{__package__}.render_gl" in sys.modules
+    if loaded and current in ("egl", "osmesa"):
         if requested not in ("auto", current):
             raise RendererUnavailable(
                 f"OpenGL already initialised for {current} in this process; cannot use "
@@ -262,6 +263,8 @@ class PyrenderRenderer:
     world-fixed lights, :mod:`stillbox_gen.lighting`; view-independent, so brightness constancy
     holds in both modes). z_near / z_far: clip planes, metres.
     device_index: EGL device (GPU) to use; None = env ``EGL_DEVICE_ID`` or 0.
+    cache_dir: folder for the driver's mipmap chains (:mod:`texture_cache`; a run passes
+    ``<out>/.stillbox/textures``), None = generate mipmaps in every process.
     cull_back_faces: skip back faces (~1.5x faster on llvmpipe). Relies on the MeshData
     contract: faces counter-clockwise seen from the front (outside; walls: inside the box),
     checked on sampled scenes by tests/gen/test_depth_raycast.py.
@@ -281,6 +284,7 @@ class PyrenderRenderer:
         device_index: int | None = None,
         max_textures: int = 256,
         cull_back_faces: bool = True,
+        cache_dir=None,
     ):
         if shading not in SHADINGS:
             raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
@@ -297,6 +301,11 @@ class PyrenderRenderer:
         self.device_index = device_index
         self.max_textures = int(max_textures)
         self.cull_back_faces = bool(cull_back_faces)
+        self.mip_cache = None  # texture_cache.TextureCache of the driver's mipmap chains
+        if cache_dir is not None:
+            from .texture_cache import TextureCache
+
+            self.mip_cache = TextureCache(cache_dir)
         self._gl = None
         self._clip_cache: dict[tuple, np.ndarray] = {}
 
@@ -373,9 +382,10 @@ class PyrenderRenderer:
 
 
 def make_renderer(
-    render_cfg, textures: Callable[[str], np.ndarray], device_index: int | None = None
+    render_cfg, textures: Callable[[str], np.ndarray], device_index: int | None = None,
+    cache_dir=None,
 ) -> PyrenderRenderer:
-    """A :class:`PyrenderRenderer` from a ``config.RenderConfig``."""
+    """A :class:`PyrenderRenderer` from a ``config.RenderConfig`` (``cache_dir``: mipmaps)."""
     return PyrenderRenderer(
         textures,
         shading=render_cfg.shading,
@@ -384,4 +394,5 @@ def make_renderer(
         z_far=render_cfg.z_far,
         ambient=render_cfg.ambient,
         device_index=device_index,
+        cache_dir=cache_dir,
     )
