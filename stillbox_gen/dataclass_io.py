@@ -36,13 +36,22 @@ from .coerce import coerce, expected, optional_of, short
 Error = Callable[[str], Exception]
 
 
-def option(default: Any, help: str, choices: tuple | None = None) -> Any:
-    """A dataclass field with a default, a help text and optional allowed values."""
+def option(default: Any, help: str, choices: tuple | None = None, *, const: Any = None,
+           negative: Any = None) -> Any:
+    """A dataclass field with a default, a help text and optional allowed values.
+
+    Flag forms (:func:`add_flags`): ``const`` lets the flag be given bare (``--x`` = ``--x
+    CONST``); ``negative`` adds ``--no-x`` (= ``--x NEGATIVE``). Used by choice fields that
+    replaced a boolean, so the old ``--x`` / ``--no-x`` keep their meaning."""
     if isinstance(default, (list, dict)):
         raise TypeError("mutable defaults are not allowed")
     meta: dict[str, Any] = {"help": help}
     if choices is not None:
         meta["choices"] = choices
+    if const is not None:
+        meta["const"] = const
+    if negative is not None:
+        meta["negative"] = negative
     return field(default=default, metadata=meta)
 
 
@@ -203,7 +212,13 @@ def add_flags(parser: argparse.ArgumentParser, cls: type, title: str,
             kw["choices"] = f.metadata["choices"]
         else:
             kw["metavar"] = "V" if typing.get_origin(tp) is tuple else f.name.upper()
+        if "const" in f.metadata:
+            kw.update(nargs="?", const=f.metadata["const"])
         group.add_argument(name, **kw)
+        if "negative" in f.metadata:
+            group.add_argument(f"--no-{name.removeprefix('--')}", dest=kw["dest"],
+                               action="store_const", const=f.metadata["negative"],
+                               help=f"= {name} {f.metadata['negative']}")
 
 
 def flag_values(ns: argparse.Namespace, cls: type, title: str) -> dict[str, Any]:

@@ -42,11 +42,15 @@ NOMINAL_DISPLACEMENT = 0.3
 def _with_legacy(opts_cls, saved: dict[str, Any] | None) -> dict[str, Any]:
     """A saved options dict completed with ``opts_cls.LEGACY_VALUES``: the values that runs
     saved before a field existed actually used (so ``--resume`` / ``eval`` of an old run
-    does not silently pick up a newer default)."""
+    does not silently pick up a newer default), then passed through ``opts_cls.upgrade_saved``
+    when it has one (values whose type changed, e.g. the supervised ``stabilize`` that was a
+    boolean and is now ``auto|on|off``: ``true`` -> ``"on"``)."""
     if not saved:
         return {}
     legacy = getattr(opts_cls, "LEGACY_VALUES", {})
-    return {**{k: v for k, v in legacy.items() if k not in saved}, **saved}
+    out = {**{k: v for k, v in legacy.items() if k not in saved}, **saved}
+    upgrade = getattr(opts_cls, "upgrade_saved", None)
+    return upgrade(out) if upgrade is not None else out
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,12 @@ class OptimConfig:
     step_size: int = option(10000, "step schedule: multiply LR by gamma every step_size steps")
     gamma: float = option(0.5, "step schedule factor")
     grad_clip: float = option(0.0, "clip the global gradient norm (0 = off)")
+    # Fine-tuning a pretrained checkpoint (--init) on other data: trainer.finetune
+    depthnet_lr_scale: float = option(1.0, "DepthNet's learning rate = lr x this (< 1 keeps a "
+                                           "pretrained DepthNet near its start)")
+    warmup_posenet: int = option(0, "first N steps train every model but DepthNet, which stays "
+                                    "frozen in eval mode (the pose net adapts to new footage "
+                                    "before it may move a pretrained depth)")
 
 
 @dataclass(frozen=True)
@@ -178,6 +188,9 @@ class RunConfig:
         _check(d.workers >= 0, "data.workers", d.workers, "must be >= 0")
         _check(self.model.input_std > 0, "model.input_std", self.model.input_std, "must be > 0")
         _check(o.lr > 0, "optim.lr", o.lr, "must be > 0")
+        _check(o.depthnet_lr_scale >= 0, "optim.depthnet_lr_scale", o.depthnet_lr_scale,
+               "must be >= 0")
+        _check(o.warmup_posenet >= 0, "optim.warmup_posenet", o.warmup_posenet, "must be >= 0")
         _check(t.max_steps >= 0, "train.max_steps", t.max_steps, "must be >= 0")
         _check(t.batch_size >= 1, "train.batch_size", t.batch_size, "must be >= 1")
         for k in ("log_every", "val_every", "ckpt_every"):

@@ -26,6 +26,7 @@ from stillbox_gen.dataclass_io import add_flags, flag_values, read_json_object
 from .checkpoint import load_checkpoint
 from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
 from .data.pairs import load_sequences
+from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
 from .methods import DEFAULT_METHOD, METHODS, options_class
 
@@ -99,5 +100,7 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
         raise UsageError("--data RES_ROOT is required")
     if resolve_data_arg(cfg.data.root) is None:  # a stream:PRESET spec is checked by parsing
         for split in {cfg.data.train_split, cfg.data.val_split}:
+            if is_footage_folder(cfg.data.root, split):
+                continue  # footage (SfMLearner layout): its reader checks it before fit writes
             load_sequences(cfg.data.root, split)  # DatasetError (one line) if missing / empty
     return cfg, run, resume

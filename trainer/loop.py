@@ -37,6 +37,7 @@ from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
 from .data.streaming import make_train_loader, train_datasets
 from .device import resolve_device
+from .finetune import apply_phase, drop_frozen_grads, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
 
@@ -56,8 +57,9 @@ def init_distributed(device_name: str) -> tuple[int, int, int]:
 
 
 def build_optimizer(params, cfg, device: torch.device) -> torch.optim.Optimizer:
-    """Adam (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD."""
-    params = [p for p in params if p.requires_grad]
+    """Adam (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD.
+    ``params``: parameters, or param groups (:func:`trainer.finetune.param_groups`)."""
+    params = [p for p in params if isinstance(p, dict) or p.requires_grad]
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
                                weight_decay=cfg.weight_decay)
@@ -152,16 +154,19 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
 
     # ---- models, optimiser, schedule (same init on every rank; DDP also broadcasts)
     method = get_method(cfg.method)
+    say = print if is_main and not resume else (lambda *a, **k: None)
+    if hasattr(method, "resolve_config"):  # e.g. the supervised --stabilize auto (said once)
+        cfg = method.resolve_config(cfg, say=say)
     torch.manual_seed(t.seed)
     models = method.build_models(cfg)
-    if cfg.init:
-        load_models(load_checkpoint(cfg.init), models, strict=False)
+    if cfg.init and not resume:  # a resumed run's own last.pt replaces them anyway
+        init_models(models, cfg.init, say=say)
     for m in models.values():
         m.to(device)
         if t.channels_last:
             m.to(memory_format=torch.channels_last)
     params = [p for m in models.values() for p in m.parameters()]
-    optimizer = build_optimizer(params, cfg.optim, device)
+    optimizer = build_optimizer(param_groups(models, cfg.optim), cfg.optim, device)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps))
     start_step, best = 0, float("inf")
@@ -218,11 +223,13 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     try:
         set_train_mode(models, cfg)
         while step < t.max_steps:
+            apply_phase(models, step, cfg, set_train_mode)  # --warmup-posenet: DepthNet frozen
             batch = batch_to(next(loader), device)
             with autocast:
                 loss, logs = method.training_step(models, batch, cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            drop_frozen_grads(models, step, cfg.optim)
             if cfg.optim.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
             optimizer.step()

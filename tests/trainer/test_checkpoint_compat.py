@@ -29,6 +29,26 @@ def _json(x):
 
 LAYOUT = json.loads((Path(__file__).parent / "assets" / "checkpoint_layout_v1.json").read_text())
 
+# Config fields added after v1, with the value a v1 run gets when loaded (the behaviour it had:
+# every one is "off"), and values whose JSON form changed (issue 16: the supervised `stabilize`
+# boolean became auto|on|off; false = "off", true = "on"). Nothing else may differ.
+ADDED_SINCE_V1 = {
+    "optim": {"depthnet_lr_scale": 1.0, "warmup_posenet": 0},
+    "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0}},
+}
+UPGRADED_SINCE_V1 = {"supervised": {"stabilize": {False: "off", True: "on"}}}
+
+
+def _as_loaded_now(config: dict, method: str) -> dict:
+    """A v1 config as the current code loads it back (see ADDED_SINCE_V1)."""
+    cfg = copy.deepcopy(config)
+    cfg["optim"].update(ADDED_SINCE_V1["optim"])
+    if isinstance(cfg.get("options"), dict):
+        cfg["options"].update(ADDED_SINCE_V1["options"].get(method, {}))
+        for key, values in UPGRADED_SINCE_V1.get(method, {}).items():
+            cfg["options"][key] = values[cfg["options"][key]]
+    return cfg
+
 
 def _old_checkpoint(path: Path, method: str, root: Path, options="as saved") -> dict:
     """Write a checkpoint in the recorded v1 layout (random weights of the recorded shapes)."""
@@ -60,7 +80,8 @@ def test_a_v1_checkpoint_loads_into_the_current_models(tmp_path, fake_root, meth
     state = load_checkpoint(tmp_path / "old.pt")
     cfg = config_from_checkpoint(state)
     assert cfg.method == method
-    assert _json(cfg.to_dict()) == saved["config"]  # nothing dropped, renamed or defaulted anew
+    # nothing dropped or renamed; new fields only at the values that mean the old behaviour
+    assert _json(cfg.to_dict()) == _as_loaded_now(saved["config"], method)
     models = get_method(method).build_models(cfg)
     assert load_models(state, models) == sorted(LAYOUT[method]["models"])
     for name, model in models.items():
@@ -95,9 +116,23 @@ def test_checkpoints_saved_now_keep_the_v1_layout(tmp_path, fake_root, method):
                     optimizer=opt)
     raw = torch.load(tmp_path / "new.pt", weights_only=True)
     assert sorted(raw) == rec["keys"] and raw["format"] == rec["format"]
-    expected = copy.deepcopy(rec["config"])
+    expected = _as_loaded_now(rec["config"], method)
     expected["data"].update(root=str(fake_root), workers=0)
     assert _json(raw["config"]) == expected
     assert {n: {k: list(v.shape) for k, v in sd.items()} for n, sd in raw["models"].items()} \
         == rec["models"]
     assert sorted(raw["optimizer"]) == rec["optimizer_keys"]
+
+
+@pytest.mark.parametrize("saved", [False, True])
+def test_a_v1_stabilize_boolean_means_what_it_meant(tmp_path, fake_root, saved):
+    """v1 supervised runs saved `stabilize` as a boolean: false = raw pairs, true = GT-
+    stabilised pairs, for training (options.stabilized) and for eval --stabilize auto."""
+    options = {**LAYOUT["supervised"]["config"]["options"], "stabilize": saved}
+    state = _old_checkpoint(tmp_path / "old.pt", "supervised", fake_root, options=options)
+    cfg = config_from_checkpoint(load_checkpoint(tmp_path / "old.pt"))
+    assert cfg.options.stabilize == ("on" if saved else "off")
+    assert cfg.options.stabilized is saved
+    ev = get_method("supervised").eval_models(load_checkpoint(tmp_path / "old.pt"), cfg,
+                                              torch.device("cpu"))
+    assert ev.stabilize is saved and state["config"]["options"]["stabilize"] is saved

@@ -35,7 +35,8 @@ def test_flags_map_to_fields(fake_root, tmp_path):
         "--frame-shift", "2", "--no-batch-norm"])
     assert (cfg.train.max_steps, cfg.train.bf16, cfg.optim.optimizer) == (7, True, "sgd")
     assert cfg.optim.betas == (0.8, 0.9) and cfg.data.frame_shift == 2
-    assert cfg.options.flips is False and cfg.options.stabilize is True
+    assert cfg.options.flips is False and cfg.options.stabilize == "on"  # bare --stabilize
+    assert cfg.options.stabilized is True
     assert cfg.model.batch_norm is False and cfg.train.batch_size == 32  # untouched default
     assert run == tmp_path / "r" and resume is False
 

@@ -172,6 +172,7 @@ class WindowChunk:
     flips: bool
     image_size: tuple[int, int] | None = None
     samples_per_scene: int = 0
+    with_depth: bool = False  # the unsupervised --supervise-depth trains on depth
 
     def count(self, lengths: list[int]) -> int:
         per = [max(0, n - (self.seq_length - 1) * self.gap) for n in lengths]  # windows
@@ -180,7 +181,7 @@ class WindowChunk:
     def __call__(self, seqs, key: int):
         ds = sequence_windows(seqs, self.seq_length, self.gap, train=True,
                              seed=_chunk_seed(self.seed, key), flips=self.flips,
-                             image_size=self.image_size)
+                             image_size=self.image_size, with_depth=self.with_depth)
         return _shuffled(ds, self.seed, key, self.count([s.length for s in seqs]))
 
 

@@ -9,6 +9,7 @@ Models: ``{"depthnet": DepthNet}``. Batches: :class:`trainer.data.pairs.PairBatc
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -27,6 +28,8 @@ from ..models import build_depthnet
 from . import EvalModels
 from .losses import LOSS_WEIGHTS_2017, SUPERVISED_LOSSES, supervised_loss
 
+STABILIZE = ("auto", "on", "off")
+
 
 @dataclass(frozen=True)
 class SupervisedOptions:
@@ -40,9 +43,36 @@ class SupervisedOptions:
                                              "multi-scale loss weights, 1/4..1/64")
     swap: bool = option(True, "randomly swap the order of the two frames")
     flips: bool = option(True, "random horizontal / vertical flips")
-    stabilize: bool = option(False, "warp the first frame by the GT rotation (rotation datasets)")
+    # Why "auto" (issue 16): the 2017 DepthNet takes stabilised pairs; on the tiny preset
+    # (rotation up to 0.5 rad/s) 1500 supervised steps scored 1.09x the constant's Abs Rel
+    # unstabilised and 0.95x stabilised. fit resolves "auto" once, from the training data,
+    # and saves "on" or "off" (resolve_stabilize), so eval and --resume read what was used.
+    stabilize: str = option(
+        "auto", "warp the first frame by the GT rotation: auto = on when the training data "
+        "has rotation (fit says which, once), on (also bare --stabilize), off (= "
+        "--no-stabilize: the raw pairs)", STABILIZE, const="on", negative="off")
+
+    def __post_init__(self):  # the boolean of runs saved before "auto" (and of Python callers)
+        if isinstance(self.stabilize, bool):
+            object.__setattr__(self, "stabilize", "on" if self.stabilize else "off")
+
+    @staticmethod
+    def upgrade_saved(saved: dict[str, Any]) -> dict[str, Any]:
+        """Saved options -> current ones: ``stabilize`` true/false (before issue 16) means
+        "on"/"off" (trainer.config._with_legacy)."""
+        if isinstance(saved.get("stabilize"), bool):
+            return {**saved, "stabilize": "on" if saved["stabilize"] else "off"}
+        return saved
+
+    @property
+    def stabilized(self) -> bool:
+        """Whether DepthNet's pairs are GT-stabilised. An unresolved "auto" (a config that
+        never went through fit) counts as on: what fit picks on any rotation data."""
+        return self.stabilize != "off"
 
     def validate(self) -> None:
+        if self.stabilize not in STABILIZE:
+            raise ConfigError(f"stabilize={self.stabilize!r}: choose from {', '.join(STABILIZE)}")
         if len(self.loss_weights) != 5 or min(self.loss_weights) < 0:
             raise ConfigError(f"loss_weights={self.loss_weights!r} needs 5 values >= 0")
         if self.loss not in SUPERVISED_LOSSES:
@@ -59,6 +89,19 @@ class SupervisedMethod:
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return {"depthnet": build_depthnet(cfg.model)}
+
+    def resolve_config(self, cfg: RunConfig, say=print) -> RunConfig:
+        """``cfg`` with ``stabilize`` "auto" resolved from the training data (once, said by
+        ``say``): "on" when any training scene rotates, else "off"."""
+        if cfg.options.stabilize != "auto":
+            return cfg
+        rotates = training_data_rotates(cfg)
+        say(f"fit: --stabilize auto: the training data {'has' if rotates else 'has no'} "
+            f"rotation, so pairs are {'' if rotates else 'not '}stabilised by the GT rotation "
+            f"(--stabilize {'on' if rotates else 'off'}; --no-stabilize for the raw pairs)",
+            flush=True)
+        return cfg.replace(options=dataclasses.replace(cfg.options,
+                                                       stabilize="on" if rotates else "off"))
 
     def train_datasets(self, cfg: RunConfig):
         d, o = cfg.data, cfg.options
@@ -84,7 +127,7 @@ class SupervisedMethod:
 
     def training_step(self, models, batch: PairBatch, cfg: RunConfig):
         o = cfg.options
-        x = pair_input(batch, o.stabilize)
+        x = pair_input(batch, o.stabilized)
         if cfg.train.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         preds = models["depthnet"](x)
@@ -99,14 +142,14 @@ class SupervisedMethod:
 
     def validation_step(self, models, batch: PairBatch, cfg: RunConfig):
         o, d = cfg.options, cfg.data
-        out = models["depthnet"].predict(pair_input(batch, o.stabilize))
+        out = models["depthnet"].predict(pair_input(batch, o.stabilized))
         m = scaled_metrics(out, batch.depth, batch.displacement, d.nominal_displacement,
                            d.max_depth, scales=("pose_scale",))["pose_scale"]
         l1 = (out - batch.target).abs().mean(dim=(-2, -1))
         return {"abs_rel": m["abs_rel"], "mae": m["mae"], "a1": m["a1"], "l1_nominal": l1}
 
     def visualize(self, models, batch: PairBatch, cfg: RunConfig) -> dict[str, np.ndarray]:
-        return visualize_pair(models["depthnet"], batch, cfg.options.stabilize)
+        return visualize_pair(models["depthnet"], batch, cfg.options.stabilized)
 
     def eval_models(self, state, cfg: RunConfig, device, frame_shift: int | None = None,
                     posenet: bool = False) -> EvalModels:
@@ -115,8 +158,21 @@ class SupervisedMethod:
         ``data.frame_shift``)."""
         net = build_depthnet(cfg.model)
         load_models(state, {"depthnet": net}, only=("depthnet",))
-        return EvalModels(cfg, net.to(device).eval(), stabilize=cfg.options.stabilize,
+        return EvalModels(cfg, net.to(device).eval(), stabilize=cfg.options.stabilized,
                           frames=2, gap=int(frame_shift or cfg.data.frame_shift))
+
+
+def training_data_rotates(cfg: RunConfig) -> bool:
+    """Whether any training scene of ``cfg.data`` has a nonzero angular velocity (a stream:
+    whether its generator config draws rotation)."""
+    from ..data.streaming import is_stream, parse_stream_spec
+
+    d = cfg.data
+    if is_stream(d.root):
+        t = parse_stream_spec(d.root).generator.trajectory
+        top = max(t.angular_speed_range) if t.rotation == "range" else t.angular_speed
+        return t.rotation != "off" and top > 0
+    return any(q.angular_speed > 0 for q in load_sequences(d.root, d.train_split))
 
 
 def visualize_pair(depthnet: nn.Module, batch: PairBatch, stabilize: bool) -> dict[str, np.ndarray]:

@@ -38,6 +38,7 @@ from ..metrics import scaled_metrics, window_pose_errors
 from ..models import build_depthnet
 from ..models.posenet import PoseNet, pose_matrices, relative_to_target
 from . import EvalModels, PosePrediction
+from .depth_supervision import depth_supervision_loss
 from .photometric import (
     SMOOTHNESS,
     edge_aware_disparity_smoothness,
@@ -62,6 +63,10 @@ class UnsupervisedOptions:
     translation_loss_weight: float = option(
         1.0, "with --supervise-translation: weight of PoseNet's 1 - cos(t, t_GT) (0 = PoseNet "
         "not trained)")
+    supervise_depth: bool = option(
+        False, "add the supervised log-L1 loss of DepthNet vs the GT depth (the paper's D; "
+        "D+O pretraining on synthetic scenes with --supervise-rotation; needs depth)")
+    depth_loss_weight: float = option(1.0, "with --supervise-depth: weight of that loss")
     ssim_alpha: float = option(0.075, "alpha in L1 - alpha * SSIM (3x3 Gaussian windows)")
     smooth_weight: float = option(3.0, "lambda, weight of the smoothness term")
     smoothness: str = option(
@@ -278,12 +283,18 @@ def training_step(models, batch: SequenceBatch, cfg: RunConfig):
         loss = loss + o.rotation_loss_weight * f.rot_loss
     if o.supervise_translation:
         loss = loss + o.translation_loss_weight * f.trans_loss
+    if o.supervise_depth:  # D (docs/transfer.md)
+        depth_loss = depth_supervision_loss(f.depths, batch, cfg.data.nominal_displacement,
+                                            cfg.data.max_depth)
+        loss = loss + o.depth_loss_weight * depth_loss
     logs = {"loss": loss.detach(), "photo": photos[0].detach(), "smooth": smooths[0].detach(),
             "depth_mean": f.depths[0].detach().mean()}
     if o.supervise_rotation:
         logs["rot_loss"] = f.rot_loss.detach()
     if o.supervise_translation:
         logs["trans_loss"] = f.trans_loss.detach()
+    if o.supervise_depth:
+        logs["depth_loss"] = depth_loss.detach()
     for k, v in pose_error_logs(f, batch).items():
         logs[k] = torch.nanmean(v)  # NaN when this batch has no GT (no device sync)
     return loss, logs
@@ -329,10 +340,13 @@ class UnsupervisedMethod:
     def train_datasets(self, cfg: RunConfig):
         o, d = cfg.options, cfg.data
         footage = is_footage_folder(d.root, d.val_split)
+        if o.supervise_depth and is_footage_folder(d.root, d.train_split):
+            raise ConfigError(f"--supervise-depth needs GT depth: {d.root} is a footage folder")
         self.best_metric = "photo" if footage else "abs_rel"
         kw = dict(image_size=o.image_size)
         train = open_sequences(d.root, d.train_split, o.seq_length, o.frame_gap, train=True,
-                               seed=cfg.train.seed, flips=o.flips, **kw)
+                               seed=cfg.train.seed, flips=o.flips,
+                               with_depth=o.supervise_depth, **kw)
         val = open_sequences(d.root, d.val_split, o.seq_length, o.frame_gap,
                              with_depth=not footage, **kw)
         scenes = [sc for ds in (train, val) for sc in getattr(ds, "scenes", [])]
@@ -351,7 +365,7 @@ class UnsupervisedMethod:
         spec's validation scenes."""
         o, d = cfg.options, cfg.data
         make = WindowChunk(o.seq_length, o.frame_gap, cfg.train.seed, o.flips, o.image_size,
-                           spec.samples_per_scene)
+                           spec.samples_per_scene, with_depth=o.supervise_depth)
         return open_stream(spec, make, lambda seqs: sequence_windows(
             seqs, o.seq_length, o.frame_gap, with_depth=True, image_size=o.image_size),
             in_subprocess=d.workers > 0)

@@ -1,0 +1,431 @@
+"""Pretraining before fine-tuning: ``stillbox-train study transfer ...`` (docs/transfer.md).
+
+The experiment of the paper's KITTI table (Pinard et al. 2018: S -> K rows), with a generated
+target standing in for a user's footage (none can be downloaded here):
+
+- source S: Still Box-like scenes (``--source-preset``, default ``stillbox-rot``), with depth;
+- target T: a visibly different world — textures the source never used (procedural patterns
+  of other seeds written to ``OUT/target_textures``, or ``--target-textures DIR``), lit with
+  less ambient light, another field of view and resolution, vehicle-like mostly-forward motion
+  (``--target-max-heading``). Its train/val scenes are exported as footage
+  (``stillbox-gen export`` layout: frames + ``cam.txt`` + ``orientation.txt``; depth and
+  ``poses.txt`` withheld) in ``OUT/target_footage``; its test scenes (and, for the curves, its
+  val scenes) keep their depth in ``OUT/target`` and are used ONLY for scoring.
+
+Rows (every fine-tune / scratch row trains the same ``--steps``, batch and seed; all rows are
+the unsupervised method, so they differ only in where they start and what supervises them):
+
+- ``source_only``: D+O pretraining on S (``--supervise-depth --supervise-rotation``, its own
+  ``--pretrain-steps``), no fine-tune;
+- ``s_t``: that checkpoint fine-tuned on T footage without supervision (``--init``,
+  ``--finetune-args``: the fine-tune recipe, trainer.finetune);
+- ``s_t_o``: the same with orientation supervision (``--supervise-rotation``, the IMU);
+- ``t``, ``t_o``: the same two trainings on T from random weights.
+
+Scoring: on the held-out target test scenes, per scene, by :func:`trainer.eval.study.
+evaluate_model` (every non-middle frame of each 3-frame window as the reference; metrics by
+:func:`trainer.metrics.scaled_metrics` under GT median and pose scale). A row is scored with
+the stabilisation it would have when deployed: PoseNet's rotation without O, the IMU's (GT)
+with O; every mode is kept in ``results.json``, with the per-scene metrics (for bootstrap
+intervals). Validation curves: the same protocol on the target val scenes every
+``--eval-every`` steps (training is chunked with ``fit --resume``, which continues exactly).
+
+Outputs: ``study_config.json``, ``results.json``, ``results.csv``, ``report.md`` (the table,
+laid out like the paper's), ``transfer_curves.png`` (:mod:`trainer.eval.transfer_report`).
+Resumable: generated sets, footage, runs, curve points and scores are reused; an ``OUT`` made
+with other settings is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from stillbox_gen.boundary import OneLineParser
+from stillbox_gen.config import ConfigError as GenConfigError
+from stillbox_gen.config import GeneratorConfig
+from stillbox_gen.index import open_resolution_root
+
+from ..errors import ConfigError
+
+FINETUNE_DEFAULT = "--freeze-bn --warmup-posenet 50"
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    pretrain: str  # the paper's notation: "S (D+O)" or "—"
+    finetune: str  # "—", "T (–)", "T (O)"
+    init: bool  # starts from the D+O checkpoint
+    trains: bool  # trained on T footage
+    orientation: bool  # --supervise-rotation on T (IMU orientation)
+
+    @property
+    def modes(self) -> tuple[str, ...]:
+        """Stabilisation(s) the row is scored with (as deployed; source-only: both)."""
+        if not self.trains:
+            return ("posenet_stabilized", "gt_stabilized")
+        return ("gt_stabilized",) if self.orientation else ("posenet_stabilized",)
+
+
+ROWS = (
+    Row("source_only", "S (D+O)", "—", True, False, False),
+    Row("s_t", "S (D+O)", "T (–)", True, True, False),
+    Row("s_t_o", "S (D+O)", "T (O)", True, True, True),
+    Row("t", "—", "T (–)", False, True, False),
+    Row("t_o", "—", "T (O)", False, True, True),
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="stillbox-train study transfer", help_hint=True,
+                      description="Synthetic D+O pretraining, then unsupervised fine-tuning on "
+                                  "other footage, vs training on that footage from scratch.")
+    p.add_argument("--out", required=True, help="study folder")
+    add = p.add_argument
+    add("--source-preset", default="stillbox-rot", help="generator preset of the source S")
+    add("--source-scenes", type=int, default=60)
+    add("--source-resolution", type=int, default=64)
+    add("--source-seed", type=int, default=0)
+    add("--target-scenes", type=int, default=40, help="target scenes (train/val/test)")
+    add("--target-split", type=float, nargs=3, default=(0.6, 0.1, 0.3),
+        metavar=("TRAIN", "VAL", "TEST"), help="target split fractions")
+    add("--target-resolution", type=int, default=48)
+    add("--target-fov", type=float, default=60.0, help="target horizontal FOV, degrees")
+    add("--target-max-heading", type=float, default=20.0,
+        help="largest angle, degrees, between the target's motion and its optical axis")
+    add("--target-angular-speed", type=float, nargs=2, default=(0.0, 0.3), metavar=("MIN", "MAX"))
+    add("--target-displacement", type=float, nargs=2, default=(0.15, 0.3), metavar=("MIN", "MAX"),
+        help="target metres per frame")
+    add("--target-ambient", type=float, default=0.25, help="target ambient share (lit)")
+    add("--target-textures", help="texture folder of the target (default: procedural "
+        "patterns of seeds the source never uses, written to OUT/target_textures)")
+    add("--target-seed", type=int, default=7)
+    add("--frames", type=int, default=10, help="frames per scene (source and target)")
+    add("--pretrain-steps", type=int, default=300)
+    add("--steps", type=int, default=200, help="steps of every fine-tune / scratch row")
+    add("--eval-every", type=int, default=50, help="validation-curve period, steps")
+    add("--batch-size", type=int, default=8)
+    add("--threads", type=int, default=1, help="torch threads (training and scoring)")
+    add("--device", default="cpu")
+    add("--fit-args", default="", help="extra `fit` flags for every training")
+    add("--pretrain-args", default="", help="extra `fit` flags of the D+O pretraining")
+    add("--finetune-args", default=FINETUNE_DEFAULT,
+        help=f"`fit` flags of the S -> T fine-tunes (default: {FINETUNE_DEFAULT!r})")
+    add("--gen-workers", type=int, default=1, help="generator processes")
+    add("--renderer", default="pyrender", choices=("pyrender", "fake"), help=argparse.SUPPRESS)
+    return p
+
+
+# Settings that do not change results (a rerun may change them freely).
+_FREE = ("out", "threads", "device", "gen_workers")
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    a = build_parser().parse_args(argv)
+    checks = [
+        (min(a.source_scenes, a.target_scenes) >= 3, "--source-scenes / --target-scenes >= 3"),
+        (min(a.pretrain_steps, a.steps, a.eval_every, a.batch_size) >= 1,
+         "--pretrain-steps, --steps, --eval-every and --batch-size must be >= 1"),
+        (a.batch_size >= 2, "--batch-size must be >= 2 (BatchNorm)"),
+        (a.frames >= 3, "--frames must be >= 3 (3-frame windows)"),
+        (a.threads >= 0, "--threads must be >= 0"),
+        (all(f > 0 for f in a.target_split), "--target-split needs three fractions > 0"),
+    ]
+    for ok, why in checks:
+        if not ok:
+            raise ConfigError(f"study transfer: {why}")
+    for flag in ("fit_args", "pretrain_args", "finetune_args"):
+        try:
+            shlex.split(getattr(a, flag))
+        except ValueError as e:
+            raise ConfigError(f"study transfer: --{flag.replace('_', '-')}: {e}") from None
+    return a
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def _generator(preset: str, over: dict[str, Any]) -> GeneratorConfig:
+    from stillbox_gen.presets import preset_config
+
+    try:
+        return preset_config(preset).override(over).validate()
+    except GenConfigError as e:
+        raise ConfigError(f"study transfer: {e}") from None
+
+
+def source_config(a: argparse.Namespace) -> GeneratorConfig:
+    return _generator(a.source_preset, {
+        "seed": a.source_seed, "num_scenes": a.source_scenes, "scene_counts": (),
+        "render.resolutions": (a.source_resolution,), "trajectory.num_frames": a.frames,
+        "output.split_fractions": (0.9, 0.1, 0.0),
+        "output.scenes_per_shard": max(1, min(50, -(-a.source_scenes // 10)))})
+
+
+def target_config(a: argparse.Namespace, textures: Path) -> GeneratorConfig:
+    return _generator(a.source_preset, {
+        "seed": a.target_seed, "num_scenes": a.target_scenes, "scene_counts": (),
+        "render.resolutions": (a.target_resolution,), "render.hfov_deg": a.target_fov,
+        "render.shading": "lit", "render.ambient": a.target_ambient,
+        "trajectory.num_frames": a.frames, "trajectory.rotation": "range",
+        "trajectory.angular_speed_range": tuple(a.target_angular_speed),
+        "trajectory.displacement_range": tuple(a.target_displacement),
+        "trajectory.max_heading_deg": a.target_max_heading,
+        "output.textures_dir": str(textures), "output.split_fractions": tuple(a.target_split),
+        "output.scenes_per_shard": max(1, min(50, -(-a.target_scenes // 10)))})
+
+
+def write_target_textures(folder: Path, count: int = 10, first_seed: int = 1000) -> Path:
+    """``count`` procedural textures (every kind in turn) of seeds from ``first_seed`` as PNGs:
+    patterns the bundled bank (photos + seeds 0, 1) never shows. Reused when complete."""
+    from PIL import Image
+
+    from stillbox_gen.textures import PROC_KINDS, procedural_texture
+
+    names = [(PROC_KINDS[i % len(PROC_KINDS)], first_seed + i // len(PROC_KINDS))
+             for i in range(count)]
+    if folder.is_dir() and len(list(folder.glob("*.png"))) == count:
+        return folder
+    stage = folder.with_name(f".{folder.name}.partial-{os.getpid()}")
+    shutil.rmtree(stage, ignore_errors=True)
+    stage.mkdir(parents=True)
+    for kind, seed in names:
+        Image.fromarray(procedural_texture(kind, seed)).save(stage / f"{kind}_{seed}.png")
+    if folder.exists():
+        shutil.rmtree(folder)
+    os.replace(stage, folder)
+    return folder
+
+
+def generate(cfg: GeneratorConfig, out: Path, a: argparse.Namespace, res: int) -> Path:
+    """Generate (or reuse) ``cfg`` into ``out``; returns the resolution root."""
+    from .study import generate as generate_set
+
+    ns = argparse.Namespace(gen_workers=a.gen_workers, renderer=a.renderer, resolution=res)
+    return generate_set(cfg, out, ns)
+
+
+def make_footage(dataset: Path, dst: Path, res: int) -> Path:
+    """Export the train/val scenes of ``dataset`` as footage: frames, ``cam.txt``,
+    ``orientation.txt``; depth (``.npy``), ``poses.txt`` and the test scenes withheld (what a
+    user's video with an IMU gives). Staged and renamed: never half-written; reused."""
+    from stillbox_gen.export import export_sfmlearner
+
+    if (dst / "train.txt").is_file():
+        return dst
+    stage = dst.with_name(f"{dst.name}-export")
+    export_sfmlearner(dataset, stage, resolution=res, overwrite=stage.exists())
+    for name in (stage / "test.txt").read_text().split() if (stage / "test.txt").exists() else []:
+        shutil.rmtree(stage / name)
+    (stage / "test.txt").unlink(missing_ok=True)
+    for f in [*stage.glob("*/*.npy"), *stage.glob("*/poses.txt")]:
+        f.unlink()
+    if dst.exists():
+        shutil.rmtree(dst)
+    os.replace(stage, dst)
+    return dst
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def _fit(argv: list[str], run: Path, steps: int) -> Path:
+    """``fit`` ``argv`` in ``run`` up to ``steps`` (resuming its last.pt); returns last.pt."""
+    from ..checkpoint import load_checkpoint
+    from ..fit_args import build_fit_config
+    from ..loop import fit
+
+    last = run / "last.pt"
+    argv = [*argv, "--out", str(run), "--max-steps", str(steps)]
+    if last.is_file():
+        if int(load_checkpoint(last)["step"]) >= steps:
+            return last
+        argv.append("--resume")
+    cfg, run_dir, resume = build_fit_config(argv)
+    fit(cfg, run_dir, resume=resume)
+    return last
+
+
+def common_fit_args(a: argparse.Namespace) -> list[str]:
+    return ["--method", "unsupervised", "--batch-size", str(a.batch_size), "--device", a.device,
+            "--threads", str(a.threads), "--workers", "0", "--image-every", "0",
+            "--log-every", "10", *shlex.split(a.fit_args)]
+
+
+def row_fit_args(a: argparse.Namespace, row: Row, footage: Path, pretrained: Path) -> list[str]:
+    argv = [*common_fit_args(a), "--data", str(footage), "--val-every", str(a.steps),
+            "--ckpt-every", str(a.eval_every)]
+    if row.init:
+        argv += ["--init", str(pretrained), *shlex.split(a.finetune_args)]
+    if row.orientation:
+        argv.append("--supervise-rotation")
+    return argv
+
+
+# ----------------------------------------------------------------------------- scoring
+
+
+def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dict[str, Any]:
+    """Per-scene metrics of checkpoint ``LABEL=PATH`` on ``seqs`` and their aggregate (the
+    image-weighted mean of the per-scene means = the mean over every image, as one pass):
+    ``{"sha256", "aggregate": {mode: {scale: m}}, "per_scene": [...]}``."""
+    from ..device import resolve_device
+    from ..metrics import METRIC_NAMES, SCALES
+    from .study import evaluate_model, load_model
+
+    device = resolve_device(a.device)
+    m = load_model(spec, device, None)
+    per_scene = []
+    for q in seqs:
+        res = evaluate_model(m, [q], a.batch_size, device)
+        per_scene.append({"scene": f"{q.shard}/{q.position}", "pairs": res["pairs"],
+                          "posenet_rot_err_deg": res.get("posenet_rot_err_deg"),
+                          **{mode: res[mode] for mode in modes}})
+    agg: dict[str, Any] = {}
+    for mode in modes:
+        agg[mode] = {}
+        for s in SCALES:
+            n = sum(r[mode][s]["images"] for r in per_scene)
+            agg[mode][s] = {k: (sum(r[mode][s][k] * r[mode][s]["images"] for r in per_scene
+                                    if r[mode][s]["images"]) / n if n else float("nan"))
+                            for k in METRIC_NAMES}
+            agg[mode][s]["images"] = n
+    return {"sha256": m.sha256, "aggregate": agg, "per_scene": per_scene}
+
+
+def cached_score(cache: Path, spec: str, seqs, a, modes) -> dict[str, Any]:
+    """:func:`score`, reused from ``cache`` when it was computed for the same file."""
+    import hashlib
+
+    path = spec.partition("=")[2]
+    sha = hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    if cache.is_file():
+        saved = json.loads(cache.read_text())
+        if saved.get("sha256") == sha and set(saved["aggregate"]) >= set(modes):
+            return saved
+    res = score(spec, seqs, a, modes)
+    tmp = cache.with_name(f".{cache.name}.tmp")
+    tmp.write_text(json.dumps(res, indent=1) + "\n")
+    os.replace(tmp, cache)
+    return res
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+def check_settings(out: Path, a: argparse.Namespace) -> dict[str, Any]:
+    """The study's settings; ConfigError (one line) when ``out`` holds another study's."""
+    args = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(a).items()}
+    path = out / "study_config.json"
+    if path.is_file():
+        try:
+            saved = json.loads(path.read_text(encoding="utf-8"))["args"]
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise ConfigError(f"study transfer: cannot read {path}: {e}") from None
+        for k, v in args.items():
+            if k not in _FREE and saved.get(k) != v:
+                raise ConfigError(f"study transfer: {out} holds a study with --"
+                                  f"{k.replace('_', '-')} {saved.get(k)!r}, not {v!r}: use "
+                                  "another --out (or the same settings to resume)")
+    return args
+
+
+def curve_points(a, row: Row, run: Path, argv: list[str], pretrained: Path, val) -> list:
+    """Train ``row`` in chunks of ``--eval-every`` steps; after each chunk score last.pt on the
+    target val scenes (the row's mode). ``[(step, aggregate)]``, step 0 = the start (the
+    pretrained checkpoint) for fine-tunes. Points are cached in ``run/curve/``."""
+    mode = row.modes[0]
+    points = []
+    if row.init:
+        res = cached_score(pretrained.parent / f"val_{mode}.json", f"pretrained={pretrained}",
+                           val, a, (mode,))
+        points.append((0, res["aggregate"][mode]))
+    ends = sorted({*range(a.eval_every, a.steps, a.eval_every), a.steps})
+    (run / "curve").mkdir(parents=True, exist_ok=True)
+    for k in ends:
+        cache = run / "curve" / f"{k:06d}.json"
+        if not cache.is_file():
+            last = _fit(argv, run, k)
+            from ..checkpoint import load_checkpoint
+
+            if int(load_checkpoint(last)["step"]) != k:
+                continue  # trained past k by an earlier study: that point is gone
+            cached_score(cache, f"{row.name}@{k}={last}", val, a, (mode,))
+        points.append((k, json.loads(cache.read_text())["aggregate"][mode]))
+    return points
+
+
+def run_study(a: argparse.Namespace) -> dict[str, Any]:
+    """Generate, pretrain, fine-tune / train from scratch, score, report (results.json)."""
+    import torch
+
+    from ..metrics import SCALES
+    from .transfer_report import write_outputs
+
+    out = Path(a.out)
+    args = check_settings(out, a)
+    textures = Path(a.target_textures) if a.target_textures else out / "target_textures"
+    src_cfg, tgt_cfg = source_config(a), target_config(a, textures.absolute())
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "study_config.json").write_text(json.dumps(
+        {"study": "transfer", "args": args, "source": src_cfg.to_dict(),
+         "target": tgt_cfg.to_dict()}, indent=2) + "\n")
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    if not a.target_textures:
+        write_target_textures(textures)
+    src_root = generate(src_cfg, out / "source", a, a.source_resolution)
+    tgt_root = generate(tgt_cfg, out / "target", a, a.target_resolution)
+    footage = make_footage(out / "target", out / "target_footage", a.target_resolution)
+    print(f"study transfer: D+O pretraining on {src_root} ({a.pretrain_steps} steps)", flush=True)
+    pre = _fit([*common_fit_args(a), "--data", str(src_root), "--supervise-depth",
+                "--supervise-rotation", "--val-every", str(a.pretrain_steps),
+                "--ckpt-every", str(a.pretrain_steps), *shlex.split(a.pretrain_args)],
+               out / "runs" / "pretrain", a.pretrain_steps)
+    target = open_resolution_root(tgt_root)
+    val, test = target.sequences("val"), target.sequences("test")
+    curves, scores = {}, {}
+    for row in ROWS:
+        run = out / "runs" / row.name
+        ckpt = pre
+        if row.trains:
+            print(f"study transfer: {row.name} ({row.pretrain} -> {row.finetune}, {a.steps} "
+                  "steps)", flush=True)
+            argv = row_fit_args(a, row, footage, pre)
+            curves[row.name] = curve_points(a, row, run, argv, pre, val)
+            ckpt = _fit(argv, run, a.steps)
+        run.mkdir(parents=True, exist_ok=True)
+        scores[row.name] = cached_score(run / "test_scores.json", f"{row.name}={ckpt}", test, a,
+                                        row.modes)
+    csv_rows = [{"row": r.name, "pretrain": r.pretrain, "finetune": r.finetune,
+                 "stabilization": mode, "scale": s,
+                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s]}
+                for r in ROWS for mode in r.modes for s in SCALES]
+    results = {
+        "setup": {"args": args, "pretrain_steps": a.pretrain_steps, "steps": a.steps,
+                  "source_root": str(src_root), "target_root": str(tgt_root),
+                  "target_footage": str(footage), "test_scenes": len(test),
+                  "val_scenes": len(val),
+                  "rows": {r.name: {"pretrain": r.pretrain, "finetune": r.finetune,
+                                    "modes": list(r.modes)} for r in ROWS}},
+        "rows": csv_rows,
+        "per_scene": {n: s["per_scene"] for n, s in scores.items()},
+        "curves": {n: [{"step": k, **agg} for k, agg in pts] for n, pts in curves.items()},
+    }
+    write_outputs(out, results, csv_rows)
+    return results
+
+
+def main(argv: list[str]) -> int:
+    """``stillbox-train study transfer ...`` (``argv`` after ``transfer``)."""
+    a = parse_args(argv)
+    run_study(a)
+    print(f"wrote {Path(a.out) / 'report.md'} (results.csv, results.json, transfer_curves.png)")
+    return 0
