@@ -154,7 +154,10 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
 
     # ---- models, optimiser, schedule (same init on every rank; DDP also broadcasts)
     method = get_method(cfg.method)
-    say = print if is_main and not resume else (lambda *a, **k: None)
+    def say(line: str) -> None:  # once, at the start of a new run (rank 0)
+        if is_main and not resume:
+            print(line, flush=True)
+
     if hasattr(method, "resolve_config"):  # e.g. the supervised --stabilize auto (said once)
         cfg = method.resolve_config(cfg, say=say)
     torch.manual_seed(t.seed)

@@ -54,7 +54,7 @@ from stillbox_gen.index import open_resolution_root
 
 from ..errors import ConfigError
 
-FINETUNE_DEFAULT = "--freeze-bn --warmup-posenet 50"
+FINETUNE_DEFAULT = "--freeze-bn --warmup-posenet 50 --depthnet-lr-scale 0.1"
 
 
 @dataclass(frozen=True)

@@ -98,8 +98,7 @@ class SupervisedMethod:
         rotates = training_data_rotates(cfg)
         say(f"fit: --stabilize auto: the training data {'has' if rotates else 'has no'} "
             f"rotation, so pairs are {'' if rotates else 'not '}stabilised by the GT rotation "
-            f"(--stabilize {'on' if rotates else 'off'}; --no-stabilize for the raw pairs)",
-            flush=True)
+            f"(--stabilize {'on' if rotates else 'off'}; --no-stabilize for the raw pairs)")
         return cfg.replace(options=dataclasses.replace(cfg.options,
                                                        stabilize="on" if rotates else "off"))
 
