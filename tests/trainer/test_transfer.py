@@ -14,8 +14,8 @@ from fixtures import write_box_root, write_footage_folder
 from trainer.checkpoint import load_checkpoint
 from trainer.config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig
 from trainer.data.pairs import normalized_target
-from trainer.fit_args import build_fit_config
 from trainer.finetune import init_models
+from trainer.fit_args import build_fit_config
 from trainer.loop import fit
 from trainer.methods import get_method
 from trainer.methods.depth_supervision import nominal_depth_target
@@ -147,7 +147,6 @@ def _val_abs_rel(ckpt, root) -> tuple[float, float]:
     import argparse
 
     from stillbox_gen.index import open_resolution_root
-
     from trainer.eval.transfer import score
 
     seqs = open_resolution_root(root).sequences(None)
