@@ -44,6 +44,8 @@ A method is an object with::
         A checkpoint (trainer.checkpoint.load_checkpoint's dict, its RunConfig) ready for
         evaluation on ``device`` (see :class:`EvalModels`); with ``posenet``, also the
         checkpoint's pose network when it has one.
+    resolve_config(cfg, say) -> RunConfig                 # optional: data-dependent settings,
+                                                          # resolved once by fit (new runs)
 """
 
 from __future__ import annotations
