@@ -154,6 +154,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
 
     # ---- models, optimiser, schedule (same init on every rank; DDP also broadcasts)
     method = get_method(cfg.method)
+
     def say(line: str) -> None:  # once, at the start of a new run (rank 0)
         if is_main and not resume:
             print(line, flush=True)
@@ -250,7 +251,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
                     raise FloatingPointError(f"loss is {loss_value} at step {step}")
                 now = time.perf_counter()
                 scalars = {f"train/{k}": float(v) for k, v in logs.items()}
-                scalars["train/lr"] = optimizer.param_groups[0]["lr"]
+                scalars["train/lr"] = optimizer.param_groups[-1]["lr"]  # not DepthNet's scaled
                 scalars["train/samples_per_s"] = seen / max(now - tick, 1e-9)
                 tick, seen = now, 0
                 logger.scalars(step, scalars)
