@@ -7,7 +7,9 @@ reference is stabilised with the rotation only, ``I_r^stab(p) = I_r(K R_r_t K^-1
 rotation, or the GT/IMU one with ``--supervise-rotation``); ``ζ = DepthNet(I_r^stab, I_t)``; all
 translations are scaled by ``D0 / (eps + |t_r_t|)``; every other frame i is warped into the
 target, ``Î_i(p) = I_i(K T_i_t ζ(p) K^-1 p)``; the loss is
-``Σ_s 2^-s (Σ_i [L1(Î_i, I_t) − α SSIM(Î_i, I_t)] + λ L_g(ζ_s))`` over valid pixels.
+``Σ_s 2^-s (Σ_i [L1(Î_i, I_t) − α SSIM(Î_i, I_t)] + λ L_g(ζ_s))`` over valid pixels, plus
+with ``--supervise-depth`` the supervised loss of ζ against the GT depth (D+O pretraining:
+:mod:`trainer.methods.depth_supervision`, docs/transfer.md).
 
 Models: ``{"depthnet": DepthNet, "posenet": PoseNet}``. Batches:
 :class:`trainer.data.sequences.SequenceBatch`. Plugs into :mod:`trainer.methods` as
@@ -94,6 +96,7 @@ class UnsupervisedOptions:
                   (1 <= self.num_scales <= 5, "num_scales", "in 1..5"),
                   (self.ssim_alpha >= 0 and self.smooth_weight >= 0, "ssim_alpha/smooth_weight",
                    ">= 0"),
+                  (self.depth_loss_weight >= 0, "depth_loss_weight", ">= 0"),
                   ((self.image_height > 0) == (self.image_width > 0), "image_height/width",
                    "both set or both 0")]
         for ok, key, why in checks:
