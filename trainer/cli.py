@@ -130,6 +130,10 @@ def cmd_export_weights(argv: list[str]) -> int:
 
 
 def cmd_study(argv: list[str]) -> int:
+    if argv[:1] == ["transfer"]:  # pretraining before fine-tuning (docs/transfer.md)
+        from .eval.transfer import main as transfer_main
+
+        return transfer_main(argv[1:])
     from .eval.study import main as study_main  # study rotation ... (docs/studies.md)
 
     return study_main(argv)

@@ -352,14 +352,10 @@ def main(argv: list[str]) -> int:
     """``stillbox-train study rotation ...`` (``argv`` after ``study``)."""
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: stillbox-train study rotation --checkpoint CKPT ... --out DIR "
-              "(study rotation --help) | study transfer --out DIR (study transfer --help)")
+              "(study rotation --help)")
         return 0 if argv else 2
-    if argv[0] == "transfer":  # pretraining before fine-tuning (trainer.eval.transfer)
-        from .transfer import main as transfer_main
-
-        return transfer_main(argv[1:])
     if argv[0] != "rotation":
-        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation, transfer")
+        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation")
     a = parse_args(argv[1:])
     run_study(a)
     print(f"wrote {Path(a.out) / 'report.md'} (results.csv, results.json, rotation_study.png)")
