@@ -155,9 +155,11 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     # ---- models, optimiser, schedule (same init on every rank; DDP also broadcasts)
     method = get_method(cfg.method)
 
-    def say(line: str) -> None:  # once, at the start of a new run (rank 0)
+    notes: list[str] = []  # said once, after the run's first line (rank 0, new runs)
+
+    def say(line: str) -> None:
         if is_main and not resume:
-            print(line, flush=True)
+            notes.append(line)
 
     if hasattr(method, "resolve_config"):  # e.g. the supervised --stabilize auto (said once)
         cfg = method.resolve_config(cfg, say=say)
@@ -205,6 +207,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
               else "TensorBoard not installed: metrics.csv only")
         print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}); {tb}",
               flush=True)
+        for line in notes:  # --stabilize auto, --init (trainer.finetune.init_models)
+            print(line, flush=True)
     autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16
                 else contextlib.nullcontext())
     bar = _progress(t.max_steps, start_step, is_main)
