@@ -134,6 +134,10 @@ def cmd_study(argv: list[str]) -> int:
         from .eval.compare import main as compare_main
 
         return compare_main(argv[1:])
+    if argv[:1] == ["transfer"]:  # pretraining before fine-tuning (docs/transfer.md)
+        from .eval.transfer import main as transfer_main
+
+        return transfer_main(argv[1:])
     from .eval.study import main as study_main  # study rotation ... (docs/studies.md)
 
     return study_main(argv)

@@ -45,6 +45,8 @@ A method is an object with::
         evaluation on ``device`` (see :class:`EvalModels`); with ``posenet``, also the
         checkpoint's pose network when it has one (a method whose depth needs its pose
         network for any scale, like SfMLearner's P scale, loads it anyway).
+    resolve_config(cfg, say) -> RunConfig                 # optional: data-dependent settings,
+                                                          # resolved once by fit (new runs)
 """
 
 from __future__ import annotations
