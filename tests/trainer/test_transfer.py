@@ -219,7 +219,12 @@ def test_transfer_study_writes_everything_and_reuses_finished_runs(tmp_path, mon
     footage = out / "target_footage"
     assert not list(footage.glob("*/*.npy")) and not list(footage.glob("*/poses.txt"))
     assert list(footage.glob("*/orientation.txt")) and not (footage / "test.txt").exists()
-    assert "| S (D+O) → T (O) |" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "| S (D+O) → T (O) |" in report and "95 % intervals" in report
+    for r in res["rows"]:  # a bootstrap interval over the test scenes, around the estimate
+        lo, hi = r["abs_rel_ci95"]
+        assert 0 < lo <= hi
+        assert lo - 1e-9 <= r["abs_rel"] <= hi + 1e-9
     for n in ("s_t", "t_o"):  # every trained row ran the same budget
         assert load_checkpoint(out / "runs" / n / "last.pt")["step"] == 2
 

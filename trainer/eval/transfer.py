@@ -220,6 +220,21 @@ def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dic
     return {"sha256": m.sha256, "aggregate": agg, "per_scene": per_scene}
 
 
+def scene_ci(per_scene: list[dict[str, Any]], mode: str, scale: str,
+             metric: str) -> list[float]:
+    """95 % bootstrap interval over the test scenes (:func:`trainer.eval.bootstrap.bootstrap_ci`)
+    of the image-weighted mean of ``metric`` from :func:`score`'s per-scene results."""
+    import numpy as np
+
+    from .bootstrap import bootstrap_ci
+
+    cells = [r[mode][scale] for r in per_scene if r[mode][scale]["images"]]
+    counts = np.array([c["images"] for c in cells], dtype=np.float64)
+    sums = np.array([[c[metric] * c["images"]] for c in cells], dtype=np.float64).reshape(-1, 1)
+    lo, hi = bootstrap_ci(sums, counts)
+    return [float(lo[0]), float(hi[0])]
+
+
 def cached_score(cache: Path, spec: str, seqs, a, modes) -> dict[str, Any]:
     """:func:`score`, reused from ``cache`` when it was computed for the same file."""
     import hashlib
@@ -326,7 +341,8 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
                                         row.modes)
     csv_rows = [{"row": r.name, "pretrain": r.pretrain, "finetune": r.finetune,
                  "stabilization": mode, "scale": s,
-                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s]}
+                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s],
+                 "abs_rel_ci95": scene_ci(scores[r.name]["per_scene"], mode, s, "abs_rel")}
                 for r in ROWS for mode in r.modes for s in SCALES]
     results = {
         "setup": {"args": args, "pretrain_steps": a.pretrain_steps, "steps": a.steps,

@@ -17,7 +17,7 @@ PLOT_FILE = "transfer_curves.png"
 COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
 CSV_COLUMNS = ("row", "pretrain", "finetune", "stabilization", "scale", "steps", "images",
-               *COLUMNS, "mae")
+               *COLUMNS, "mae", "abs_rel_ci95")
 SCALE_TITLES = {"gt_scale": "GT median scale (the paper's protocol)",
                 "pose_scale": "pose scale (d / D0 from the real displacement)"}
 MODE_NAMES = {"posenet_stabilized": "PoseNet", "gt_stabilized": "IMU (GT)"}
@@ -58,10 +58,26 @@ def orderings(rows) -> list[dict[str, Any]]:
     for claim, better, worse in ORDERINGS:
         for scale in SCALE_TITLES:
             b, w = _main_value(rows, better, scale), _main_value(rows, worse, scale)
+            cb, cw = _main_ci(rows, better, scale), _main_ci(rows, worse, scale)
             out.append({"claim": claim, "scale": scale, "better": better, "worse": worse,
                         "abs_rel_better": b, "abs_rel_worse": w,
-                        "holds": bool(math.isfinite(b) and math.isfinite(w) and b < w)})
+                        "holds": bool(math.isfinite(b) and math.isfinite(w) and b < w),
+                        "intervals_overlap": (None if not (cb and cw) else
+                                              bool(cb[0] <= cw[1] and cw[0] <= cb[1]))})
     return out
+
+
+def _cell(r: dict[str, Any], c: str) -> str:
+    ci = r.get(f"{c}_ci95")
+    return f"{r[c]:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else f"{r[c]:.3f}"
+
+
+def _main_ci(rows, name: str, scale: str) -> list[float] | None:
+    for r in rows:
+        if r["row"] == name and r["scale"] == scale and (
+                name != "source_only" or r["stabilization"] == "posenet_stabilized"):
+            return r.get("abs_rel_ci95")
+    return None
 
 
 def table_markdown(rows, scale: str) -> str:
@@ -70,7 +86,7 @@ def table_markdown(rows, scale: str) -> str:
     for r in rows:
         if r["scale"] != scale:
             continue
-        vals = " | ".join(f"{r[c]:.3f}" for c in COLUMNS)
+        vals = " | ".join(_cell(r, c) for c in COLUMNS)
         lines.append(f"| {r['pretrain']} → {r['finetune']} | "
                      f"{MODE_NAMES.get(r['stabilization'], r['stabilization'])} | {vals} |")
     return "\n".join(lines)
@@ -99,11 +115,14 @@ def report_markdown(results: dict[str, Any], rows) -> str:
     for scale, title in SCALE_TITLES.items():
         parts += [f"## {title}", "", table_markdown(rows, scale), ""]
     parts += ["## The paper's orderings at this budget (Abs Rel)", "",
-              "| Ordering | Scale | Better? | Abs Rel (first) | Abs Rel (second) |",
-              "|---|---|---|---|---|"]
+              "| Ordering | Scale | Better? | Abs Rel (first) | Abs Rel (second) "
+              "| 95 % intervals |",
+              "|---|---|---|---|---|---|"]
     for o in orderings(rows):
+        ov = {None: "–", True: "overlap (not resolved)", False: "do not overlap"}[
+            o["intervals_overlap"]]
         parts.append(f"| {o['claim']} | {o['scale']} | {'holds' if o['holds'] else 'does not hold'}"
-                     f" | {o['abs_rel_better']:.3f} | {o['abs_rel_worse']:.3f} |")
+                     f" | {o['abs_rel_better']:.3f} | {o['abs_rel_worse']:.3f} | {ov} |")
     parts += ["", f"![validation curves]({PLOT_FILE})", ""]
     return "\n".join(parts)
 
