@@ -101,6 +101,13 @@ def test_unknown_command(capsys):
     assert "unknown command" in capsys.readouterr().err
 
 
+def test_unknown_study_names_every_study(capsys):
+    assert main(["study", "foo"]) == 2
+    err = capsys.readouterr().err
+    assert "'foo'" in err and all(s in err for s in ("rotation", "compare", "transfer"))
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_module_entry_point_help():
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
     res = subprocess.run([sys.executable, "-m", "trainer", "fit", "--help"], capture_output=True,

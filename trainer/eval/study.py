@@ -316,8 +316,8 @@ def main(argv: list[str]) -> int:
               "(study rotation --help)\n       stillbox-train study compare --out DIR ... "
               "(study compare --help)")
         return 0 if argv else 2
-    if argv[0] != "rotation":  # `study compare` is dispatched by trainer.cli
-        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation, compare")
+    if argv[0] != "rotation":  # compare and transfer are dispatched by trainer.cli
+        raise ConfigError(f"unknown study {argv[0]!r}: choose from rotation, compare, transfer")
     a = parse_args(argv[1:])
     run_study(a)
     print(f"wrote {Path(a.out) / 'report.md'} (results.csv, results.json, rotation_study.png)")
