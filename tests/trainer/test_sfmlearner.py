@@ -98,8 +98,8 @@ def test_loss_decreases_on_a_tiny_set(box_root, one_thread):
         opt.step()
         photo.append(float(logs["photo"]))
         exp.append(float(logs["exp_loss"]))
-        assert math.isclose(float(loss.detach()), photo[-1] + 0.2 * exp[-1] + 0.1 * float(logs["smooth"]),
-                            rel_tol=1e-5)
+        total = photo[-1] + 0.2 * exp[-1] + 0.1 * float(logs["smooth"])
+        assert math.isclose(float(loss.detach()), total, rel_tol=1e-5)
     # the photometric term itself goes down (not only the masks' regulariser)
     assert photo[-1] < 0.95 * photo[0] and exp[-1] < exp[0], (photo, exp)
 
