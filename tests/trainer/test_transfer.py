@@ -222,7 +222,7 @@ def test_transfer_study_writes_everything_and_reuses_finished_runs(tmp_path, mon
     report = (out / "report.md").read_text()
     assert "| S (D+O) → T (O) |" in report and "95 % intervals" in report
     for r in res["rows"]:  # a bootstrap interval over the test scenes, around the estimate
-        lo, hi = r["abs_rel_ci95"]
+        lo, hi = r["ci95"]["abs_rel"]
         assert 0 < lo <= hi
         assert lo - 1e-9 <= r["abs_rel"] <= hi + 1e-9
     for n in ("s_t", "t_o"):  # every trained row ran the same budget

@@ -8,14 +8,13 @@ None where the paper has no such row) and ``in_paper_table``.
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import Any
 
 from ..metrics import METRIC_NAMES
 from .bootstrap import overlap_summary
 from .evaluate import write_json
-from .study_report import _ci, _fmt
+from .study_report import row_value, write_csv
 
 PAPER_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
@@ -28,15 +27,16 @@ PLOT_FILE = "compare.png"
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
     write_json(out / "results.json", results)
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for r in rows:
-            paper = r.get("paper") or {}
-            w.writerow([_fmt(paper.get(c[6:]) if c.startswith("paper_") else
-                             r.get(c, _ci(r, c))) for c in CSV_COLUMNS])
+    write_csv(out / "results.csv", rows, CSV_COLUMNS, _value)
     plot(out / PLOT_FILE, rows)
     (out / "compare.md").write_text(report_markdown(results, rows))
+
+
+def _value(r: dict[str, Any], column: str) -> Any:
+    """A CSV cell: ``paper_<metric>`` from the row's ``paper`` numbers, else as every study."""
+    if column.startswith("paper_"):
+        return (r.get("paper") or {}).get(column[len("paper_"):])
+    return row_value(r, column)
 
 
 def _name(r: dict[str, Any]) -> str:

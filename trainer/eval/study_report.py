@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,12 +43,21 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+def row_value(row: dict[str, Any], column: str) -> Any:
+    """A CSV cell: the row's own key, else its ``ci95`` interval end (:func:`_ci`)."""
+    return row.get(column, _ci(row, column))
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]],
+              columns: tuple[str, ...] = CSV_COLUMNS,
+              value: Callable[[dict[str, Any], str], Any] = row_value) -> None:
+    """``rows`` as ``columns``, one line each, floats at full precision (:func:`_fmt`); the
+    one CSV writer of the studies (rotation, compare, transfer)."""
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
+        w.writerow(columns)
         for r in rows:
-            w.writerow([_fmt(r.get(c, _ci(r, c))) for c in CSV_COLUMNS])
+            w.writerow([_fmt(value(r, c)) for c in columns])
 
 
 def _ci(row: dict[str, Any], column: str) -> float | None:

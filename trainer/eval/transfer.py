@@ -342,7 +342,8 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
     csv_rows = [{"row": r.name, "pretrain": r.pretrain, "finetune": r.finetune,
                  "stabilization": mode, "scale": s,
                  "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s],
-                 "abs_rel_ci95": scene_ci(scores[r.name]["per_scene"], mode, s, "abs_rel")}
+                 "ci95": {"abs_rel": scene_ci(scores[r.name]["per_scene"], mode, s,
+                                              "abs_rel")}}
                 for r in ROWS for mode in r.modes for s in SCALES]
     results = {
         "setup": {"args": args, "pretrain_steps": a.pretrain_steps, "steps": a.steps,

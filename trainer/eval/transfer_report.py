@@ -11,13 +11,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .study_report import write_json
+from .study_report import write_csv, write_json
 
 PLOT_FILE = "transfer_curves.png"
 COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
 CSV_COLUMNS = ("row", "pretrain", "finetune", "stabilization", "scale", "steps", "images",
-               *COLUMNS, "mae", "abs_rel_ci95")
+               *COLUMNS, "mae", "abs_rel_ci95_lo", "abs_rel_ci95_hi")
 SCALE_TITLES = {"gt_scale": "GT median scale (the paper's protocol)",
                 "pose_scale": "pose scale (d / D0 from the real displacement)"}
 MODE_NAMES = {"posenet_stabilized": "PoseNet", "gt_stabilized": "IMU (GT)"}
@@ -30,15 +30,8 @@ ORDERINGS = (("S → T (–) better than T from scratch (–)", "s_t", "t"),
 
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
-    import csv
-
     write_json(out / "results.json", results)
-    with open(out / "results.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
-        for r in rows:
-            w.writerow([repr(r[c]) if isinstance(r.get(c), float) else r.get(c, "")
-                        for c in CSV_COLUMNS])
+    write_csv(out / "results.csv", rows, CSV_COLUMNS)
     plot(out / PLOT_FILE, results)
     (out / "report.md").write_text(report_markdown(results, rows))
 
@@ -68,7 +61,7 @@ def orderings(rows) -> list[dict[str, Any]]:
 
 
 def _cell(r: dict[str, Any], c: str) -> str:
-    ci = r.get(f"{c}_ci95")
+    ci = (r.get("ci95") or {}).get(c)
     return f"{r[c]:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else f"{r[c]:.3f}"
 
 
@@ -76,7 +69,7 @@ def _main_ci(rows, name: str, scale: str) -> list[float] | None:
     for r in rows:
         if r["row"] == name and r["scale"] == scale and (
                 name != "source_only" or r["stabilization"] == "posenet_stabilized"):
-            return r.get("abs_rel_ci95")
+            return (r.get("ci95") or {}).get("abs_rel")
     return None
 
 
