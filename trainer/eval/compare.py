@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any
 
 from stillbox_gen.boundary import OneLineParser
-from stillbox_gen.config import ConfigError as GenConfigError
 from stillbox_gen.index import open_resolution_root
 
 from ..device import resolve_device
@@ -43,7 +42,7 @@ from ..errors import ConfigError
 from ..fit_args import build_fit_config
 from ..metrics import SCALES
 from .evaluate import load_for_eval, write_json
-from .study import generate
+from .study import generate, study_set_config
 
 
 @dataclass(frozen=True)
@@ -152,18 +151,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 
 
 def data_config(a: argparse.Namespace, seed: int, scenes: int, split: tuple[float, ...]):
-    from stillbox_gen.presets import preset_config
-
-    over: dict[str, Any] = {"seed": seed, "num_scenes": scenes, "scene_counts": (),
-                            "render.resolutions": (a.resolution,),
-                            "output.split_fractions": split,
-                            "output.scenes_per_shard": max(1, min(50, -(-scenes // 10)))}
-    if a.frames:
-        over["trajectory.num_frames"] = a.frames
-    try:
-        return preset_config(a.preset).override(over).validate()
-    except GenConfigError as e:
-        raise ConfigError(f"study compare: {e}") from None
+    return study_set_config(a, seed, scenes, split, "study compare")
 
 
 def datasets(a: argparse.Namespace, out: Path) -> tuple[Path | None, Path, str | None, dict]:

@@ -139,24 +139,35 @@ def level_name(level: float) -> str:
     return f"w{level:g}"
 
 
-def level_config(a: argparse.Namespace, level: float, seed: int, scenes: int,
-                 split: tuple[float, float, float]) -> GeneratorConfig:
-    """The generator config of one level (rotation fixed at ``level`` rad/s)."""
+def study_set_config(a: argparse.Namespace, seed: int, scenes: int,
+                     split: tuple[float, ...], study: str = "study",
+                     extra: dict[str, Any] | None = None) -> GeneratorConfig:
+    """The generator config of a study's data set: preset ``a.preset`` with ``scenes`` scenes
+    of seed ``seed`` at ``a.resolution`` px (``a.frames`` frames when set), split
+    ``split``, and the dotted overrides ``extra``; an invalid one is a ConfigError naming
+    ``study``. Used by the rotation study and ``study compare``."""
     from stillbox_gen.presets import preset_config
 
     over: dict[str, Any] = {
         "seed": seed, "num_scenes": scenes, "scene_counts": (),
-        "render.resolutions": (a.resolution,), "trajectory.rotation": "fixed",
-        "trajectory.angular_speed": float(level), "output.split_fractions": split,
+        "render.resolutions": (a.resolution,), "output.split_fractions": split,
         # >= 3 shards so that every split with a positive fraction gets one
         "output.scenes_per_shard": max(1, min(50, -(-scenes // 10))),
+        **(extra or {}),
     }
     if a.frames:
         over["trajectory.num_frames"] = a.frames
     try:
         return preset_config(a.preset).override(over).validate()
     except GenConfigError as e:
-        raise ConfigError(f"study: {e}") from None
+        raise ConfigError(f"{study}: {e}") from None
+
+
+def level_config(a: argparse.Namespace, level: float, seed: int, scenes: int,
+                 split: tuple[float, float, float]) -> GeneratorConfig:
+    """The generator config of one level (rotation fixed at ``level`` rad/s)."""
+    return study_set_config(a, seed, scenes, split, extra={
+        "trajectory.rotation": "fixed", "trajectory.angular_speed": float(level)})
 
 
 def generate(cfg: GeneratorConfig, out: Path, a: argparse.Namespace) -> Path:
