@@ -8,12 +8,20 @@ Run on demand (not a test)::
 Each measurement is a fresh Python process (``sys.executable``), so it includes interpreter
 start-up, every import, the texture bank, the GL context and the first scene's meshes:
 
-- ``worker first frame``: what a pool worker does on its first task (``executors._worker_state``
-  with the run's ``.stillbox/textures`` cache, then one frame of scene 0 at 64 px); the child
-  reports ``time.process_time()`` (all its threads) right after the frame. Cold = an empty
-  texture cache, warm = the cache a previous worker of the run left.
+- ``interpreter + import numpy``: the floor every generating process pays before any project
+  code (``python -c "import numpy"``).
+- ``worker first frame``: what a pool worker does on its first task (``executors._worker_state``,
+  then one frame of scene 0 at 64 px); the child reports ``time.process_time()`` (all its
+  threads) right after the frame.
 - ``one-scene CLI run``: ``stillbox-gen generate --preset stillbox --scenes 1`` (10 frames,
-  64 px) into a fresh folder; the child's user + system CPU from ``resource``.
+  64 px, everything written) into a fresh folder; the child's user + system CPU from
+  ``resource``.
+
+Cold = an empty texel / mipmap cache (the first process on a machine), warm = the cache a
+previous process left (``STILLBOX_CACHE`` points every child at a folder of this run, so the
+user's own cache is neither used nor touched). Byte code is compiled once beforehand
+(``compileall``), as an installed package has it: with ``PYTHONDONTWRITEBYTECODE=1`` an editable
+checkout would otherwise recompile the project's modules in every process (~0.17 s here).
 
 Scenes: the ``stillbox`` preset (the calibrated scene model, lit). With ``--compare DIR`` the
 same measurements run with ``PYTHONPATH=DIR`` (another checkout of the project, e.g. ``git
@@ -54,27 +62,38 @@ _FIRST_FRAME = textwrap.dedent("""
 """)
 
 
-def _env(pythonpath: str | None) -> dict[str, str]:
+def _env(pythonpath: str | None, cache: Path | None = None) -> dict[str, str]:
     env = dict(os.environ)
+    if cache is not None:
+        env["STILLBOX_CACHE"] = str(cache)
     if pythonpath:
         env["PYTHONPATH"] = pythonpath + os.pathsep + env.get("PYTHONPATH", "")
     return env
 
 
-def first_frame_cpu(out: Path, pythonpath: str | None) -> float:
+def first_frame_cpu(out: Path, pythonpath: str | None, cache: Path) -> float:
     res = subprocess.run([sys.executable, "-c", _FIRST_FRAME, str(out)], capture_output=True,
-                         text=True, env=_env(pythonpath), cwd=pythonpath or ROOT, check=True)
+                         text=True, env=_env(pythonpath, cache), cwd=pythonpath or ROOT,
+                         check=True)
     return float(res.stdout.strip().splitlines()[-1])
 
 
-def cli_run_cpu(out: Path, pythonpath: str | None) -> float:
+def _child_cpu(cmd: list[str], pythonpath: str | None, cache: Path | None = None) -> float:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    subprocess.run([sys.executable, "-m", "stillbox_gen", "generate", "--preset", "stillbox",
-                    "--scenes", "1", "--set", "output.split_fractions=1,0,0", "--out", str(out),
-                    "--quiet"], capture_output=True, env=_env(pythonpath),
-                   cwd=pythonpath or ROOT, check=True)
+    subprocess.run(cmd, capture_output=True, env=_env(pythonpath, cache), cwd=pythonpath or ROOT,
+                   check=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def cli_run_cpu(out: Path, pythonpath: str | None, cache: Path) -> float:
+    return _child_cpu([sys.executable, "-m", "stillbox_gen", "generate", "--preset", "stillbox",
+                       "--scenes", "1", "--set", "output.split_fractions=1,0,0", "--out",
+                       str(out), "--quiet"], pythonpath, cache)
+
+
+def numpy_floor_cpu(pythonpath: str | None) -> float:
+    return _child_cpu([sys.executable, "-c", "import numpy"], pythonpath)
 
 
 def main(argv=None) -> None:
@@ -88,15 +107,21 @@ def main(argv=None) -> None:
     rows: dict[tuple[str, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        for path in trees.values():  # byte code, as an installed package has it
+            subprocess.run([sys.executable, "-m", "compileall", "-q",
+                            str(Path(path or ROOT) / "stillbox_gen")], check=True)
         for i in range(args.repeat):
             for name, path in trees.items():  # interleaved: same load for both trees
                 d = tmp / f"{i}-{name.replace(' ', '_')}"
-                rows.setdefault(("worker first frame, cold texture cache", name), []).append(
-                    first_frame_cpu(d / "w", path))
-                rows.setdefault(("worker first frame, warm texture cache", name), []).append(
-                    first_frame_cpu(d / "w", path))
-                rows.setdefault(("one-scene CLI run (10 frames, 64 px)", name), []).append(
-                    cli_run_cpu(d / "cli", path))
+                got = {
+                    "interpreter + import numpy": numpy_floor_cpu(path),
+                    "worker first frame, cold cache": first_frame_cpu(d / "w", path, d / "c1"),
+                    "worker first frame, warm cache": first_frame_cpu(d / "w", path, d / "c1"),
+                    "one-scene CLI run, cold cache": cli_run_cpu(d / "a", path, d / "c2"),
+                    "one-scene CLI run, warm cache": cli_run_cpu(d / "b", path, d / "c2"),
+                }  # in this order: the warm ones read what the cold ones wrote
+                for what, v in got.items():
+                    rows.setdefault((what, name), []).append(v)
                 shutil.rmtree(d)
     print(f"\nCPU seconds (median of {args.repeat}; spread = min..max), stillbox preset, 64 px, "
           f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset')}\n")

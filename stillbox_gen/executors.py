@@ -28,12 +28,9 @@ fail; ``STILLBOX_FAIL_MODE`` (comma-separated) = ``raise`` (default: every attem
 from __future__ import annotations
 
 import errno
-import multiprocessing as mp
 import os
 import signal
 from collections import deque
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -122,11 +119,11 @@ def _worker_state(job: ShardJob, device_index: int | None):
 
         from .config import GeneratorConfig
         from .factories import make_bank, make_renderer
-        from .texture_cache import SUBDIR
+        from .texture_cache import cache_folder
         from .writer import STATE_DIR
 
         cfg = GeneratorConfig.from_dict(json.loads(job.cfg_json))
-        bank = make_bank(cfg, cache_dir=Path(job.out) / STATE_DIR / SUBDIR)
+        bank = make_bank(cfg, cache_dir=cache_folder(Path(job.out) / STATE_DIR))
         _WORKER.update(key=key, cfg=cfg, bank=bank,
                        renderer=make_renderer(job.renderer_kind, cfg, bank, device_index))
     return _WORKER["cfg"], _WORKER["bank"], _WORKER["renderer"]
@@ -244,6 +241,11 @@ def _died(exc: BaseException) -> str:
 
 def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
     """Local pool of spawned processes, ``workers`` shards in flight (one per process)."""
+    # imported here: ~40 ms of start-up a one-process run (and every worker) does not need
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
     ctx = mp.get_context("spawn")
     queue = deque(todo)  # shards not yet started, in order
     suspects: deque = deque()  # in flight when a worker died: rerun alone, one at a time

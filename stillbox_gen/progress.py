@@ -103,19 +103,28 @@ def bar(iterable=None, *, total: int | None = None, desc: str = "", unit: str = 
                 smoothing=0.1)
 
 
+class _NoBar:
+    """What :class:`Progress` calls on its tqdm bar, doing nothing (no terminal, or quiet)."""
+
+    def update(self, n: int) -> None: ...
+    def set_postfix_str(self, s: str, refresh: bool = True) -> None: ...
+    def close(self) -> None: ...
+
+
 class Progress:
     """The generation bar (stderr, on a terminal) and plain lines (stdout, when it is not one)."""
 
     def __init__(self, total_frames: int, total_shards: int, done_shards: int, quiet: bool,
                  interval: float = DEFAULT_INTERVAL):
-        from tqdm import tqdm
-
         self.total_shards = total_shards
         self.done_shards = done_shards
         self.enabled = not quiet and _isatty(sys.stderr)
-        self._bar = tqdm(total=total_frames, unit="frame", desc="generate",
-                         disable=not self.enabled, smoothing=0.1, dynamic_ncols=True,
-                         file=sys.stderr)
+        self._bar = _NoBar()
+        if self.enabled:  # importing tqdm costs ~0.1 s of start-up: only for a bar shown
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total_frames, unit="frame", desc="generate", smoothing=0.1,
+                             dynamic_ncols=True, file=sys.stderr)
         self._lines = ProgressLines("generate", total_frames, "frames", interval=interval,
                                     enabled=False if quiet else None)
         self._postfix()

@@ -12,8 +12,14 @@ to one of those is a new key, so a stale entry is never read; old entries are si
 File: ``<dir>/<key>.rgb`` = the ``(S, S, 3) uint8`` texels followed by their CRC-32 (4 bytes,
 little-endian). A file of the wrong length or CRC (truncated, corrupt) is ignored and rewritten.
 Writes are atomic (temp name + rename), so workers sharing the folder never see half a file.
-Where: ``<dataset>/.stillbox/textures/`` for a generation run (the project's own state folder,
-see :mod:`ownership`); no cache where no folder is given (streams, tests).
+Where (:func:`cache_folder`): one folder per user, shared by every run, stream and worker, so
+only the very first process on a machine pays for making textures: ``$STILLBOX_CACHE/textures``
+if that variable names a folder, else ``$XDG_CACHE_HOME/stillbox/textures`` (default
+``~/.cache/stillbox/textures``). Sharing is safe because entries are keyed by everything that
+makes their bytes. ``STILLBOX_CACHE=off``, or a user cache that cannot be created or written,
+keeps the cache in the dataset's own state folder ``<dataset>/.stillbox/textures/`` (see
+:mod:`ownership`), or none for a stream. Nothing here ever deletes an entry: the folder only
+grows when textures or the code change (~4 MB for the bundled bank at its default size).
 
 The renderer keeps its texture mipmaps here too (:func:`mipmap_key`): the driver's own chain
 from ``glGenerateMipmap``, read back once and re-uploaded level by level by later processes,
@@ -31,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-SUBDIR = "textures"  # under <dataset>/.stillbox/
+SUBDIR = "textures"  # under the user cache folder, or <dataset>/.stillbox/
+ENV = "STILLBOX_CACHE"
 
 _code_digest: str | None = None
 
@@ -57,6 +64,43 @@ def cache_key(texture_id: str, size: int, source: bytes | None) -> str:
         h.update(part)
     h.update(b"\x00" if source is None else b"\x01" + hashlib.sha256(source).digest())
     return h.hexdigest()
+
+
+def user_cache_folder(environ=None) -> Path | None:
+    """The per-user cache folder (not created): ``$STILLBOX_CACHE/textures``, else
+    ``$XDG_CACHE_HOME/stillbox/textures`` or ``~/.cache/stillbox/textures``; None when
+    ``STILLBOX_CACHE=off`` or no home folder is known."""
+    env = os.environ if environ is None else environ
+    chosen = env.get(ENV, "").strip()
+    if chosen.lower() == "off":
+        return None
+    if chosen:
+        return Path(chosen).expanduser() / SUBDIR
+    base = env.get("XDG_CACHE_HOME", "").strip()
+    if not base:
+        home = env.get("HOME", "").strip()
+        if not home:
+            return None
+        base = os.path.join(home, ".cache")
+    return Path(base).expanduser() / "stillbox" / SUBDIR
+
+
+def _usable(folder: Path) -> bool:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return folder.is_dir() and os.access(folder, os.W_OK | os.X_OK)
+
+
+def cache_folder(state_dir: str | Path | None, environ=None) -> Path | None:
+    """Where a process keeps texels and mipmaps: the user cache folder when it can be created
+    and written, else ``<state_dir>/textures`` (a dataset's ``.stillbox`` folder), else None
+    (no cache: every texture is made in memory)."""
+    user = user_cache_folder(environ)
+    if user is not None and _usable(user):
+        return user
+    return None if state_dir is None else Path(state_dir) / SUBDIR
 
 
 class TextureCache:

@@ -3,8 +3,17 @@ tests' one fixture module) are registered here, so a test just names them."""
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+if "STILLBOX_CACHE" not in os.environ:
+    # the generator's shared texel / mipmap cache (texture_cache.cache_folder): one fresh
+    # folder per test session (child processes inherit it), never the user's ~/.cache
+    _cache = tempfile.mkdtemp(prefix="stillbox-test-cache-")
+    os.environ["STILLBOX_CACHE"] = _cache
+    atexit.register(shutil.rmtree, _cache, True)
 
 from fixtures import fake_root, fake_rot_root, tiny_dataset, tiny_root  # noqa: E402, F401

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from stillbox_gen.progress import ProgressLines, bar, format_duration
+from stillbox_gen.progress import Progress, ProgressLines, bar, format_duration
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
@@ -59,6 +59,16 @@ def test_bars_show_on_a_terminal_only(monkeypatch):
     monkeypatch.setattr(sys, "stderr", Terminal())
     list(bar(range(3), desc="verify", unit="shard"))
     assert "verify" in sys.stderr.getvalue() and "3/3" in sys.stderr.getvalue()
+    gen = Progress(20, 2, 0, quiet=False)  # the generation bar: a terminal only, too
+    gen.frames(20)
+    gen.shard()
+    gen.close()
+    assert "generate" in sys.stderr.getvalue() and "20/20" in sys.stderr.getvalue()
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    quiet = Progress(20, 2, 0, quiet=False)
+    quiet.frames(20)
+    quiet.close()
+    assert "\r" not in sys.stderr.getvalue()
 
 
 def test_generate_redirected_prints_progress_lines(tmp_path):

@@ -5,6 +5,7 @@ what the bank makes (rebuilt when missing or corrupt, keyed by the source's cont
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -111,6 +112,39 @@ def test_texture_cache_roundtrip_corruption_and_keys(tmp_path):
 
     assert cache_key("user:a.png", 256, b"one") != cache_key("user:a.png", 256, b"two")
     assert cache_key("proc:cells:0", 256, None) != cache_key("proc:cells:0", 128, None)
+
+
+def test_cache_folder_is_shared_per_user_and_falls_back_to_the_dataset(tmp_path):
+    from stillbox_gen.texture_cache import cache_folder, user_cache_folder
+
+    state = tmp_path / "ds" / ".stillbox"
+    assert user_cache_folder({"STILLBOX_CACHE": str(tmp_path / "c")}) == tmp_path / "c" / "textures"
+    assert user_cache_folder({"XDG_CACHE_HOME": "/x"}) == Path("/x/stillbox/textures")
+    assert user_cache_folder({"HOME": "/h"}) == Path("/h/.cache/stillbox/textures")
+    assert user_cache_folder({"STILLBOX_CACHE": "off", "HOME": "/h"}) is None
+    assert user_cache_folder({}) is None
+    shared = cache_folder(state, {"STILLBOX_CACHE": str(tmp_path / "c")})
+    assert shared == tmp_path / "c" / "textures" and shared.is_dir()  # created
+    assert cache_folder(state, {"STILLBOX_CACHE": "off"}) == state / "textures"
+    assert cache_folder(None, {"STILLBOX_CACHE": "off"}) is None  # a stream: no cache
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")  # a user cache that cannot be created: the dataset's
+    assert cache_folder(state, {"STILLBOX_CACHE": str(blocker)}) == state / "textures"
+
+
+def test_a_run_fills_the_shared_cache_and_the_next_run_reads_it(tmp_path):
+    cache = tmp_path / "cache"
+    env = {**os.environ, "STILLBOX_CACHE": str(cache)}
+    cmd = [sys.executable, "-m", "stillbox_gen", "generate", "--preset", "tiny", "--scenes", "1",
+           "--set", "output.split_fractions=1,0,0", "--quiet"]
+    subprocess.run([*cmd, "--out", str(tmp_path / "a")], env=env, check=True)
+    entries = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.rgb")}
+    assert entries and not (tmp_path / "a" / ".stillbox" / "textures").exists()
+    subprocess.run([*cmd, "--out", str(tmp_path / "b")], env=env, check=True)
+    after = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.rgb")}
+    assert after == entries  # read, not rewritten
+    for a in sorted((tmp_path / "a").rglob("*.jpg")):  # and the frames are the same bytes
+        assert a.read_bytes() == (tmp_path / "b" / a.relative_to(tmp_path / "a")).read_bytes()
 
 
 def test_user_photo_edit_is_a_new_cache_entry(tmp_path):

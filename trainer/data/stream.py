@@ -121,8 +121,10 @@ class SceneStream(IterableDataset):
     def _ensure_renderer(self):
         if self._renderer is None or self._pid != os.getpid():  # new process: own renderer
             from stillbox_gen.factories import make_bank, make_renderer
+            from stillbox_gen.texture_cache import cache_folder
 
-            self._bank = make_bank(self.cfg)
+            # the user's shared texel / mipmap cache: a DataLoader worker starts warm
+            self._bank = make_bank(self.cfg, cache_dir=cache_folder(None))
             self._renderer = make_renderer(self.renderer_kind, self.cfg, self._bank)
             self._pid = os.getpid()
         return self._renderer
