@@ -3,6 +3,8 @@
 __version__ = "0.1.0"
 # On-disk format version (dataset.json "format_version"); the reader accepts every version in
 # READABLE_FORMAT_VERSIONS and refuses newer ones. 2: scenes calibrated to the original Still Box,
-# world-fixed lights in the scene description, splits by scene (docs/conventions.md).
-FORMAT_VERSION = 2
-READABLE_FORMAT_VERSIONS = (1, 2)
+# world-fixed lights in the scene description, splits by scene (docs/conventions.md). 3: JPEG
+# frames encoded by libjpeg-turbo through simplejpeg by default, the encoder always named in the
+# saved config (output.jpeg_encoder); the layout is format 2's (docs/scenes.md, "Format versions").
+FORMAT_VERSION = 3
+READABLE_FORMAT_VERSIONS = (1, 2, 3)

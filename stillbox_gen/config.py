@@ -119,10 +119,11 @@ class OutputConfig:
     # Chroma subsampling of JPEG frames: "4:2:0" (the JPEG/Blender default: ~40 % faster to
     # encode and ~20 % smaller than "4:4:4" at 512 px) or "4:4:4" (full colour resolution).
     jpeg_subsampling: str = "4:2:0"
-    # JPEG encoder: "pillow" (default: the bytes of every dataset made so far) or "simplejpeg"
-    # (libjpeg-turbo, optional `pip install simplejpeg`; ~3x faster at 64 px, file sizes
-    # within ~1 %, different bytes). Each is deterministic; recorded in dataset.json's config.
-    jpeg_encoder: str = "pillow"
+    # JPEG encoder: "simplejpeg" (default since format 3: libjpeg-turbo with the accurate integer
+    # DCT, no Python image object per frame; ~3.7x faster than Pillow at 64 px, 1.4x at 512,
+    # file sizes within ~1 %) or "pillow" (the bytes of format 1-2 datasets). Each is
+    # deterministic; recorded in dataset.json's config, so a resume keeps its encoder.
+    jpeg_encoder: str = "simplejpeg"
     depth_format: str = "npy"
     # With depth_format "exr": "zip" (lossless; on rendered depth no smaller than .npy below
     # 256 px, 1.1x at 512) or "pxr24" (lossy, relative error < 1.5e-5; 2.6x smaller than .npy
@@ -312,7 +313,8 @@ def _validate(c: GeneratorConfig) -> None:
         import importlib.util
 
         _check(importlib.util.find_spec("simplejpeg") is not None, "output.jpeg_encoder",
-               o.jpeg_encoder, "needs the simplejpeg package: pip install simplejpeg")
+               o.jpeg_encoder, "needs the simplejpeg package: pip install simplejpeg, or "
+               "choose output.jpeg_encoder=pillow")
     _check(
         o.depth_format in DEPTH_FORMATS,
         "output.depth_format",

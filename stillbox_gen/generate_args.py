@@ -50,9 +50,10 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
                    help="OpenGL platform (env STILLBOX_GL also works)")
     p.add_argument("--image-format", choices=["jpg", "png"])
     p.add_argument("--jpeg-quality", type=int)
-    p.add_argument("--jpeg-encoder", choices=["pillow", "simplejpeg"],
-                   help="pillow (default) or simplejpeg (pip install simplejpeg; ~3x faster "
-                        "at 64 px, different bytes; recorded in dataset.json)")
+    p.add_argument("--jpeg-encoder", choices=["simplejpeg", "pillow"],
+                   help="simplejpeg (default: libjpeg-turbo, ~3.7x faster than Pillow at 64 "
+                        "px) or pillow (the bytes of format 1-2 datasets); recorded in "
+                        "dataset.json")
     p.add_argument("--depth-format", choices=["npy", "exr"],
                    help="npy (what the original loaders read) or exr (OpenEXR float32; "
                         "see --exr-compression)")

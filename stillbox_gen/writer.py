@@ -63,9 +63,9 @@ def encode_image(rgb: np.ndarray, output: OutputConfig) -> bytes:
     """``(H, W, 3) uint8`` -> JPEG/PNG bytes with ``output``'s image settings (deterministic
     for identical input and encoder). The writer and the in-memory stream both encode here.
 
-    ``output.jpeg_encoder``: ``"pillow"`` (the default bytes) or ``"simplejpeg"``
-    (libjpeg-turbo through simplejpeg, accurate integer DCT like Pillow, no Python image
-    object per frame: ~3x faster at 64 px; different bytes, so it is part of the config)."""
+    ``output.jpeg_encoder``: ``"simplejpeg"`` (the default since format 3: libjpeg-turbo,
+    accurate integer DCT like Pillow, no Python image object per frame: ~3.7x faster at 64 px)
+    or ``"pillow"`` (the bytes of format 1-2 datasets); other bytes, so it is part of the config."""
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     if output.image_format == "jpg" and output.jpeg_encoder == "simplejpeg":
         import simplejpeg

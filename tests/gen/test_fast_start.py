@@ -147,6 +147,21 @@ def test_a_run_fills_the_shared_cache_and_the_next_run_reads_it(tmp_path):
         assert a.read_bytes() == (tmp_path / "b" / a.relative_to(tmp_path / "a")).read_bytes()
 
 
+def test_a_pillow_run_is_not_resumed_with_another_encoder(tmp_path):
+    out = tmp_path / "ds"
+    cmd = [sys.executable, "-m", "stillbox_gen", "generate", "--preset", "tiny", "--scenes", "2",
+           "--set", "output.split_fractions=1,0,0", "--renderer", "fake", "--quiet",
+           "--out", str(out)]
+    subprocess.run([*cmd, "--jpeg-encoder", "pillow"], check=True)  # a format-2 style run
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    res = subprocess.run(cmd, capture_output=True, text=True)  # the default is simplejpeg
+    assert res.returncode == 2 and "output.jpeg_encoder" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing touched
+    info = json.loads((out / "dataset.json").read_text())
+    assert info["format_version"] == 3 and info["config"]["output"]["jpeg_encoder"] == "pillow"
+
+
 def test_user_photo_edit_is_a_new_cache_entry(tmp_path):
     from PIL import Image
 
@@ -173,18 +188,19 @@ def test_jpeg_encoders_deterministic_close_and_validated(monkeypatch):
 
     rng = np.random.default_rng(0)
     rgb = (rng.random((64, 64, 3)) * 40 + np.linspace(0, 200, 64)[:, None, None]).astype(np.uint8)
-    pil = encode_image(rgb, OutputConfig())
-    assert pil == encode_image(rgb.copy(), OutputConfig())
-    if importlib.util.find_spec("simplejpeg") is not None:
-        fast = OutputConfig(jpeg_encoder="simplejpeg")
-        a, b = encode_image(rgb, fast), encode_image(rgb.copy(), fast)
-        assert a == b and a != pil  # deterministic, and another encoder's bytes
-        err = [np.abs(np.asarray(Image.open(io.BytesIO(x)), np.float64) - rgb).mean()
-               for x in (a, pil)]  # same settings: as faithful (7.7 levels on this noise)
-        assert abs(err[0] - err[1]) < 0.05 * err[1] and abs(len(a) - len(pil)) < 0.02 * len(pil)
+    assert OutputConfig().jpeg_encoder == "simplejpeg"  # the default since format 3
+    pillow = OutputConfig(jpeg_encoder="pillow")
+    pil = encode_image(rgb, pillow)
+    assert pil == encode_image(rgb.copy(), pillow)
+    a, b = encode_image(rgb, OutputConfig()), encode_image(rgb.copy(), OutputConfig())
+    assert a == b and a != pil  # deterministic, and another encoder's bytes
+    err = [np.abs(np.asarray(Image.open(io.BytesIO(x)), np.float64) - rgb).mean()
+           for x in (a, pil)]  # same settings: as faithful (7.7 levels on this noise)
+    assert abs(err[0] - err[1]) < 0.05 * err[1] and abs(len(a) - len(pil)) < 0.02 * len(pil)
     monkeypatch.setattr(importlib.util, "find_spec", lambda name: None)
-    with pytest.raises(ConfigError, match="pip install simplejpeg"):
-        GeneratorConfig().override({"output.jpeg_encoder": "simplejpeg"}).validate()
+    with pytest.raises(ConfigError, match="pip install simplejpeg, or choose .*pillow"):
+        GeneratorConfig().validate()  # the default needs it
+    GeneratorConfig().override({"output.jpeg_encoder": "pillow"}).validate()  # Pillow does not
     with pytest.raises(ConfigError, match="jpeg_encoder"):
         GeneratorConfig().override({"output.jpeg_encoder": "turbo"}).validate()
     depth = rng.random((7, 5)).astype(np.float32)
