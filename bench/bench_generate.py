@@ -4,7 +4,7 @@ Run on demand (not a test), pinned to one core, e.g.::
 
     LP_NUM_THREADS=0 taskset -c 0 .venv/bin/python bench/bench_generate.py
     LP_NUM_THREADS=0 taskset -c 0 .venv/bin/python bench/bench_generate.py --resolutions 64 512 \
-        --jpeg-encoder pillow simplejpeg
+        --jpeg-encoder simplejpeg pillow --stock-pyrender
 
 ``LP_NUM_THREADS`` (llvmpipe worker threads) must be set before the process starts; 0 renders
 in the calling thread. fps are frames per second of PROCESS CPU time (all threads), which is
@@ -16,6 +16,10 @@ printed beside them. Each measurement is the best of ``--repeat`` runs.
     bank into a temp dir: scene sampling, meshing, rendering, JPEG + .npy writing, metadata;
     once per ``--jpeg-encoder`` (``output.jpeg_encoder``), interleaved with (a) in every repeat.
 
+(c) with ``--stock-pyrender``: stock pyrender rendering the same scenes (``bench/stock_pyrender.py``
+    in a child process with the same environment, right after (a) and (b) at each size; its
+    own best of ``--repeat``), and render-only / stock as a ratio.
+
 Scenes: the ``stillbox`` preset (the calibrated scene model, lit by default, 10 frames a
 scene). The renderer and texture bank are warm for both (a) and (b): start-up is measured by
 bench/bench_startup.py.
@@ -24,7 +28,10 @@ bench/bench_startup.py.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -60,7 +67,9 @@ def main(argv=None) -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--shading", default=preset_config("stillbox").render.shading,
                     choices=["flat", "lit"])
-    ap.add_argument("--jpeg-encoder", nargs="+", default=["pillow"], choices=JPEG_ENCODERS)
+    ap.add_argument("--jpeg-encoder", nargs="+", default=["simplejpeg"], choices=JPEG_ENCODERS)
+    ap.add_argument("--stock-pyrender", action="store_true",
+                    help="also time stock pyrender on the same scenes (child process)")
     args = ap.parse_args(argv)
 
     from stillbox_gen import pipeline
@@ -103,20 +112,35 @@ def main(argv=None) -> None:
         best = _best_interleaved(fns, args.repeat)
         renderer.close()
         cpu_r, wall_r = best["render"]
+        stock = _stock_pyrender(args, res) if args.stock_pyrender else None
         rows.append((res, prims, tris, n_frames / cpu_r, n_frames / wall_r,
                      [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0])
-                      for e in cfgs]))
+                      for e in cfgs], stock))
 
     lp = os.environ.get("LP_NUM_THREADS", "unset")
     print(f"\nstillbox preset scenes, shading={args.shading}  LP_NUM_THREADS={lp}  "
           f"scenes={args.scenes} x {args.frames} frames  backend={renderer.backend}  "
           f"(fps per CPU-second; wall)\n")
     head = " | ".join(f"end-to-end fps ({e}) | e2e / render ({e})" for e in args.jpeg_encoder)
-    print(f"| px | prims | tris | render-only fps | {head} |")
-    print("|---:|---:|---:|---:|" + "---:|---:|" * len(args.jpeg_encoder))
-    for res, prims, tris, fr, wr, e2e in rows:
+    extra = " | stock pyrender fps | render-only / stock" if args.stock_pyrender else ""
+    print(f"| px | prims | tris | render-only fps | {head}{extra} |")
+    print("|---:|---:|---:|---:|" + "---:|---:|" * (len(args.jpeg_encoder) + bool(extra)))
+    for res, prims, tris, fr, wr, e2e, stock in rows:
         cells = " | ".join(f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f}" for fe, we, ratio in e2e)
+        if stock is not None:
+            cells += (f" | {stock['fps_cpu']:.0f} (wall {stock['fps_wall']:.0f}) | "
+                      f"{fr / stock['fps_cpu']:.1f}x")
         print(f"| {res} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | {cells} |")
+
+
+def _stock_pyrender(args, res: int) -> dict:
+    """bench/stock_pyrender.py's JSON for the same scenes at ``res`` (its own process)."""
+    script = Path(__file__).with_name("stock_pyrender.py")
+    out = subprocess.run([sys.executable, str(script), "--resolution", str(res),
+                          "--scenes", str(args.scenes), "--frames", str(args.frames),
+                          "--repeat", str(args.repeat), "--shading", args.shading],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 if __name__ == "__main__":
