@@ -9,9 +9,11 @@ Prints markdown tables (recorded in docs/scaling.md) and optionally writes them 
 
 1. frames/s with 1 worker (in-process), 2 local workers and Ray with 2 CPUs, on the ``tiny``
    preset (more scenes than its default 16) and on a 64 px ``stillbox`` subset: end to end
-   (``seconds``: includes starting the worker processes, ~1.5 s of a core each, which a local
-   pool pays on every run) and steady state (frames over the shards' own time / workers).
-   Ray is initialised and its workers warmed before the clock starts (start-up reported apart).
+   (``seconds``: includes starting the worker processes, which a local pool pays on every run)
+   and steady state (frames over the shards' own time / workers), each also as a ratio to one
+   worker. Ray twice, like for like with the pool: cold (a fresh ``ray.init`` and fresh workers
+   inside the clock) and warm (workers started before the clock: what a long-lived cluster
+   gives).
 2. Worker memory: RSS of each worker after each of its shards over ``--memory-scenes`` scenes
    (64 px stillbox, 2 workers): flat = no leak.
 3. Per resolution (stillbox preset, 2 workers): seconds and bytes per scene on a subset,
@@ -49,7 +51,19 @@ def gen(cfg, workers: int, executor: str = "local"):
         shutil.rmtree(out, ignore_errors=True)
 
 
+def _ray_init() -> float:
+    import ray
+
+    t0 = time.perf_counter()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}})
+    return time.perf_counter() - t0
+
+
 def throughput(args) -> list[dict]:
+    """Per set: 1 worker, 2 local workers (a pool is started per run: cold), Ray cold (a fresh
+    ``ray.init`` and fresh workers inside the clock, like for like with the pool) and Ray warm
+    (workers already started: its steady state, start-up reported apart)."""
     rows = []
     sets = {
         "tiny (64 px, 6 frames, rotation)": preset_config("tiny").override(
@@ -57,32 +71,39 @@ def throughput(args) -> list[dict]:
         "stillbox 64 px subset (10 frames)": preset_config("stillbox").override(
             {"num_scenes": args.subset_scenes, "output.scenes_per_shard": 10}),
     }
-    ray_ok = True
     try:
         import ray
-
-        t0 = time.perf_counter()
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": {"LP_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}})
-        ray_init = time.perf_counter() - t0
     except ImportError:
-        ray_ok, ray_init = False, None
+        ray = None
+    ray_init = None
+    runs = [("1 worker", 1, "local"), ("2 workers", 2, "local")]
+    if ray is not None:
+        runs += [("Ray, 2 CPUs, cold", 2, "ray-cold"), ("Ray, 2 CPUs, warm", 2, "ray")]
     for name, cfg in sets.items():
-        for label, workers, ex in (("1 worker", 1, "local"), ("2 workers", 2, "local"),
-                                   ("Ray, 2 CPUs", 2, "ray")):
-            if ex == "ray" and not ray_ok:
-                continue
-            if ex == "ray":  # warm the Ray workers (imports, GL) like the pool's first shards
+        one = None
+        for label, workers, ex in runs:
+            extra = 0.0
+            if ex == "ray-cold":
+                if ray.is_initialized():
+                    ray.shutdown()
+                extra = _ray_init()  # counted: the pool's start-up is counted too
+                ray_init = extra
+            if ex == "ray":  # warm the Ray workers (imports, GL) before the clock starts
                 gen(cfg.override({"num_scenes": 4, "output.scenes_per_shard": 1,
                                   "output.split_fractions": (1.0, 0.0, 0.0)}), 2, "ray")
-            s, wall = gen(cfg, workers, ex)
+            s, wall = gen(cfg, workers, "ray" if ex.startswith("ray") else ex)
+            seconds = s.seconds + extra
             # steady state: frames per second of shard work, `workers` shards at a time
             steady = s.frames / (s.shard_seconds / workers)
-            rows.append({"set": name, "executor": label, "frames": s.frames,
-                         "seconds": round(s.seconds, 2), "fps": round(s.frames / s.seconds, 1),
-                         "steady_fps": round(steady, 1), "wall_s": round(wall, 2)})
+            row = {"set": name, "executor": label, "frames": s.frames,
+                   "seconds": round(seconds, 2), "fps": round(s.frames / seconds, 1),
+                   "steady_fps": round(steady, 1), "wall_s": round(wall + extra, 2)}
+            one = one or row
+            row["x_fps"] = round(row["fps"] / one["fps"], 2)
+            row["x_steady"] = round(row["steady_fps"] / one["steady_fps"], 2)
+            rows.append(row)
             print(rows[-1], flush=True)
-    if ray_ok:
+    if ray is not None and ray.is_initialized():
         ray.shutdown()
     return rows, ray_init
 
@@ -133,14 +154,14 @@ def per_resolution(args) -> list[dict]:
 
 def markdown(res: dict) -> str:
     out = ["### Throughput (frames/s)", "",
-           "| set | executor | frames | seconds | frames/s | steady frames/s |",
-           "|---|---|---:|---:|---:|---:|"]
+           "| set | executor | frames | seconds | frames/s (vs 1 worker) | steady frames/s "
+           "(vs 1 worker) |", "|---|---|---:|---:|---:|---:|"]
     for r in res["throughput"]:
         out.append(f"| {r['set']} | {r['executor']} | {r['frames']} | {r['seconds']} | "
-                   f"{r['fps']} | {r['steady_fps']} |")
+                   f"{r['fps']} ({r['x_fps']}x) | {r['steady_fps']} ({r['x_steady']}x) |")
     if res.get("ray_init_s") is not None:
         out += ["", f"Ray start-up (ray.init, local, 2 CPUs): {res['ray_init_s']:.1f} s, "
-                    "not counted."]
+                    "counted in the cold row's seconds, not in the warm row's."]
     if "memory_run" not in res:
         return "\n".join(out)
     m = res["memory_run"]
