@@ -21,7 +21,8 @@ from dataclasses import dataclass
 from importlib import metadata
 
 PACKAGES = [("numpy", True), ("PyOpenGL", True), ("pyrender", True), ("trimesh", True),
-            ("pillow", True), ("OpenEXR", False), ("tqdm", True), ("ray", False)]
+            ("pillow", True), ("simplejpeg", True), ("OpenEXR", False), ("tqdm", True),
+            ("ray", False)]
 PROBE_SIZE = 128
 PROBE_FRAMES = 20
 
@@ -172,7 +173,9 @@ def diagnose(render: bool = True, all_devices: bool = False) -> tuple[list[Findi
             level = "FAIL" if required else "info"
             why = "required" if required else "optional"
             fix = {"pyrender": "pip install --no-deps pyrender==0.1.45 (it pins PyOpenGL==3.1.0)",
-                   "ray": "pip install 'ray[default]' (for --executor ray)"}.get(
+                   "ray": "pip install 'ray[default]' (for --executor ray)",
+                   "simplejpeg": "pip install simplejpeg (the default JPEG encoder; or "
+                                 "generate with --jpeg-encoder pillow)"}.get(
                        name, f"pip install {name}")
             found.append(Finding(level, f"{name} not installed ({why})", fix))
     if vers["PyOpenGL"] and _version_tuple(vers["PyOpenGL"]) < (3, 1, 4):
