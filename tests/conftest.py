@@ -16,4 +16,11 @@ if "STILLBOX_CACHE" not in os.environ:
     os.environ["STILLBOX_CACHE"] = _cache
     atexit.register(shutil.rmtree, _cache, True)
 
-from fixtures import fake_root, fake_rot_root, tiny_dataset, tiny_root  # noqa: E402, F401
+from fixtures import (  # noqa: E402, F401
+    ckpt,
+    fake_root,
+    fake_rot_root,
+    frames,
+    tiny_dataset,
+    tiny_root,
+)

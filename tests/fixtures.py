@@ -3,7 +3,9 @@
 Pytest fixtures (session-scoped, registered by conftest.py): ``tiny_dataset`` / ``tiny_root``
 (a real ``stillbox-gen generate --preset tiny`` run, pyrender on Mesa's software EGL, so tests
 that read it exercise the users' code path), ``fake_root`` / ``fake_rot_root`` (GL-free plane
-roots, :func:`write_plane_root`).
+roots, :func:`write_plane_root`), ``ckpt`` (an untrained DepthNet's bare state dict, the
+smallest checkpoint the trainer loads) and ``frames`` (a folder of five 64 px random PNG
+frames, what ``infer --images`` reads).
 
 GL-free datasets in the on-disk format of DESIGN §3, written through
 :mod:`stillbox_gen.index`'s schema helpers (so the files are what the reader expects):
@@ -51,6 +53,27 @@ from stillbox_gen.index import (
 )
 
 # ----------------------------------------------------------------------------- generated
+
+
+@pytest.fixture(scope="session")
+def ckpt(tmp_path_factory) -> Path:
+    import torch  # here, not at the top: the generator's tests never pay torch's import
+
+    from trainer.models import DepthNet
+
+    p = tmp_path_factory.mktemp("ck") / "bare.pt"
+    torch.save(DepthNet().state_dict(), p)
+    return p
+
+
+@pytest.fixture(scope="session")
+def frames(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("frames")
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        Image.fromarray(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(d / f"{k}.png")
+    return d
+
 
 
 def generate(out: Path, *args: str, renderer: str = "pyrender") -> Path:

@@ -13,20 +13,11 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from fixtures import ESCAPES, make_bed, one_line, run, snapshot
 
 from stillbox_gen.cli import main as gen
 from stillbox_gen.index import DatasetError, open_resolution_root
 from trainer.cli import main as train
-from trainer.models import DepthNet
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    p = tmp_path_factory.mktemp("ck") / "bare.pt"
-    torch.save(DepthNet().state_dict(), p)
-    return p
 
 
 def _fit(root, run_dir, *extra):

@@ -15,27 +15,9 @@ import numpy as np
 import pytest
 import torch
 from fixtures import dead_pid, make_bed, nan_depths, one_line, run
-from PIL import Image
 
 from trainer.checkpoint import CheckpointError, load_checkpoint
 from trainer.cli import main as train
-from trainer.models import DepthNet
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    p = tmp_path_factory.mktemp("ck") / "bare.pt"
-    torch.save(DepthNet().state_dict(), p)
-    return p
-
-
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    d = tmp_path_factory.mktemp("frames")
-    rng = np.random.default_rng(0)
-    for k in range(4):
-        Image.fromarray(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(d / f"{k}.png")
-    return d
 
 
 def fit(root, out, *extra):

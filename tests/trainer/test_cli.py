@@ -7,30 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
-import torch
-from PIL import Image
 
 from trainer.cli import main
-from trainer.models import DepthNet
-
-
-@pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
-    p = tmp_path_factory.mktemp("ck") / "bare.pt"
-    torch.save(DepthNet().state_dict(), p)
-    return p
-
-
-@pytest.fixture(scope="module")
-def frames(tmp_path_factory):
-    d = tmp_path_factory.mktemp("frames")
-    rng = np.random.default_rng(0)
-    for k in range(5):
-        Image.fromarray(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)).save(d / f"{k}.png")
-    return d
-
 
 FIT = [
     ([], "--data RES_ROOT is required"),
