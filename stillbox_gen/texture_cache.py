@@ -6,8 +6,9 @@ first frames (issue 15). A cached texture loads in ~0.1 ms.
 
 Key (sha256, hex): the texture id, its size, the source that determines its texels — the photo
 file's bytes for ``photo:`` / ``user:`` ids, nothing more for ``proc:`` ids — plus the code that
-makes them: the bytes of ``textures.py`` and the Pillow version (its Lanczos filter). Any change
-to one of those is a new key, so a stale entry is never read; old entries are simply unused.
+makes them: the bytes of ``textures.py`` and ``procedural.py`` and the Pillow version (its
+Lanczos filter). Any change to one of those is a new key, so a stale entry is never read; old
+entries are simply unused.
 
 File: ``<dir>/<key>.rgb`` = the ``(S, S, 3) uint8`` texels followed by their CRC-32 (4 bytes,
 little-endian). A file of the wrong length or CRC (truncated, corrupt) is ignored and rewritten.
@@ -44,13 +45,16 @@ _code_digest: str | None = None
 
 
 def _code() -> str:
-    """Digest of the code that makes texels: textures.py's bytes and Pillow's version."""
+    """Digest of the code that makes texels: textures.py's and procedural.py's bytes and
+    Pillow's version."""
     global _code_digest
     if _code_digest is None:
         import PIL
 
-        # textures.py sits next to this file (read, not imported: it imports this module)
-        h = hashlib.sha256(Path(__file__).with_name("textures.py").read_bytes())
+        # they sit next to this file (read, not imported: textures.py imports this module)
+        h = hashlib.sha256()
+        for name in ("textures.py", "procedural.py"):
+            h.update(Path(__file__).with_name(name).read_bytes())
         h.update(PIL.__version__.encode())
         _code_digest = h.hexdigest()
     return _code_digest
