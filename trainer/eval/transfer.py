@@ -192,47 +192,32 @@ def row_fit_args(a: argparse.Namespace, row: Row, footage: Path, pretrained: Pat
 # ----------------------------------------------------------------------------- scoring
 
 
+#: test_scores.json layout; a cache of another version is recomputed, never misread
+SCORES_VERSION = 2
+
+
 def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dict[str, Any]:
-    """Per-scene metrics of checkpoint ``LABEL=PATH`` on ``seqs`` and their aggregate (the
-    image-weighted mean of the per-scene means = the mean over every image, as one pass):
-    ``{"sha256", "aggregate": {mode: {scale: m}}, "per_scene": [...]}``."""
+    """Metrics of checkpoint ``LABEL=PATH`` on the test sequences ``seqs``, in one pass
+    (:func:`trainer.eval.windows.evaluate_windows`, images grouped by scene):
+    ``{"version", "sha256", "pairs", "posenet_rot_err_deg", "aggregate": {mode: {scale: m}},
+    "per_scene": [{"scene": "shard/position", mode: {scale: m}}, ...]}``. ``aggregate`` is
+    the mean over every image with ``ci95`` (a bootstrap over the test scenes,
+    :func:`trainer.eval.bootstrap.accumulator_ci`) and ``scenes``."""
     from ..device import resolve_device
-    from ..metrics import METRIC_NAMES, SCALES
-    from .study import evaluate_model, load_model
+    from ..metrics import SCALES
+    from .study import load_model
+    from .windows import evaluate_windows
 
     device = resolve_device(a.device)
     m = load_model(spec, device, None)
-    per_scene = []
-    for q in seqs:
-        res = evaluate_model(m, [q], a.batch_size, device)
-        per_scene.append({"scene": f"{q.shard}/{q.position}", "pairs": res["pairs"],
-                          "posenet_rot_err_deg": res.get("posenet_rot_err_deg"),
-                          **{mode: res[mode] for mode in modes}})
-    agg: dict[str, Any] = {}
-    for mode in modes:
-        agg[mode] = {}
-        for s in SCALES:
-            n = sum(r[mode][s]["images"] for r in per_scene)
-            agg[mode][s] = {k: (sum(r[mode][s][k] * r[mode][s]["images"] for r in per_scene
-                                    if r[mode][s]["images"]) / n if n else float("nan"))
-                            for k in METRIC_NAMES}
-            agg[mode][s]["images"] = n
-    return {"sha256": m.sha256, "aggregate": agg, "per_scene": per_scene}
-
-
-def scene_ci(per_scene: list[dict[str, Any]], mode: str, scale: str,
-             metric: str) -> list[float]:
-    """95 % bootstrap interval over the test scenes (:func:`trainer.eval.bootstrap.bootstrap_ci`)
-    of the image-weighted mean of ``metric`` from :func:`score`'s per-scene results."""
-    import numpy as np
-
-    from .bootstrap import bootstrap_ci
-
-    cells = [r[mode][scale] for r in per_scene if r[mode][scale]["images"]]
-    counts = np.array([c["images"] for c in cells], dtype=np.float64)
-    sums = np.array([[c[metric] * c["images"]] for c in cells], dtype=np.float64).reshape(-1, 1)
-    lo, hi = bootstrap_ci(sums, counts)
-    return [float(lo[0]), float(hi[0])]
+    w = evaluate_windows(m.models, seqs, a.batch_size, device, modes=tuple(modes))
+    per_scene = [{"scene": f"{q.shard}/{q.position}",
+                  **{mode: {s: w.accs[mode, s].result(g) for s in SCALES} for mode in modes}}
+                 for g, q in enumerate(seqs)]  # group g = the g-th sequence given
+    return {"version": SCORES_VERSION, "sha256": m.sha256, "pairs": w.pairs,
+            "posenet_rot_err_deg": w.pose_errors_deg().get("rot_err_deg"),
+            "aggregate": {mode: {s: w.result(mode, s) for s in SCALES} for mode in modes},
+            "per_scene": per_scene}
 
 
 def cached_score(cache: Path, spec: str, seqs, a, modes) -> dict[str, Any]:
@@ -243,7 +228,8 @@ def cached_score(cache: Path, spec: str, seqs, a, modes) -> dict[str, Any]:
     sha = hashlib.sha256(Path(path).read_bytes()).hexdigest()
     if cache.is_file():
         saved = json.loads(cache.read_text())
-        if saved.get("sha256") == sha and set(saved["aggregate"]) >= set(modes):
+        if (saved.get("version") == SCORES_VERSION and saved.get("sha256") == sha
+                and set(saved["aggregate"]) >= set(modes)):
             return saved
     res = score(spec, seqs, a, modes)
     tmp = cache.with_name(f".{cache.name}.tmp")
@@ -341,9 +327,7 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
                                         row.modes)
     csv_rows = [{"row": r.name, "pretrain": r.pretrain, "finetune": r.finetune,
                  "stabilization": mode, "scale": s,
-                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s],
-                 "ci95": {"abs_rel": scene_ci(scores[r.name]["per_scene"], mode, s,
-                                              "abs_rel")}}
+                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s]}
                 for r in ROWS for mode in r.modes for s in SCALES]
     results = {
         "setup": {"args": args, "pretrain_steps": a.pretrain_steps, "steps": a.steps,
