@@ -52,6 +52,13 @@ def _train_with_legacy(saved: Any) -> Any:
     return {**LEGACY_TRAIN, **saved}
 
 
+def _data_auto(saved: Any) -> Any:
+    """A saved ``data`` section whose ``workers`` is the word ``"auto"`` -> null (= auto)."""
+    if isinstance(saved, dict) and saved.get("workers") == "auto":
+        return {**saved, "workers": None}
+    return saved
+
+
 def _with_legacy(opts_cls, saved: dict[str, Any] | None) -> dict[str, Any]:
     """A saved options dict completed with ``opts_cls.LEGACY_VALUES``: the values that runs
     saved before a field existed actually used (so ``--resume`` / ``eval`` of an old run
@@ -76,7 +83,12 @@ class DataConfig:
     frame_shift: int = option(3, "nominal frame gap; training gaps are drawn in 0..2*shift")
     max_depth: float = option(100.0, "targets are clipped to [0, max_depth] (nominal metres)")
     nominal_displacement: float = option(NOMINAL_DISPLACEMENT, "D0, metres between the two inputs")
-    workers: int = option(2, "DataLoader worker processes (0 = load in the main process)")
+    # None = auto, resolved once when a run starts (trainer.feed: a calibration for a stream,
+    # 2 for a folder) and saved in RUN/config.json as an integer, so that --resume and
+    # --config keep a stream's batch order (it depends on the worker count).
+    workers: int | None = option(None, "DataLoader worker processes: auto (unset; a stream "
+                                       "measures what keeps the trainer fed, a folder uses "
+                                       "2) or N (0 = load in the main process)")
     val_max_pairs: int = option(0, "cap on validation pairs per validation pass (0 = all)")
 
 
@@ -185,7 +197,8 @@ class RunConfig:
         opts = data.get("options")
         if not isinstance(opts, (dict, type(None))):
             raise ConfigError(f"run config: options must be a JSON object, got {short(opts)}")
-        data = {**data, "train": _train_with_legacy(data.get("train", {}))}
+        data = {**data, "train": _train_with_legacy(data.get("train", {})),
+                "data": _data_auto(data.get("data", {}))}
         sections = {s: from_dict(cls, data.get(s, {}), ConfigError, f"{s}.")
                     for s, cls in zip(RunConfig.SECTIONS, (DataConfig, ModelConfig,
                                                            OptimConfig, TrainConfig),
@@ -207,7 +220,8 @@ class RunConfig:
         _check(d.max_depth > 0, "data.max_depth", d.max_depth, "must be > 0")
         _check(d.nominal_displacement > 0, "data.nominal_displacement", d.nominal_displacement,
                "must be > 0")
-        _check(d.workers >= 0, "data.workers", d.workers, "must be >= 0")
+        _check(d.workers is None or d.workers >= 0, "data.workers", d.workers,
+               "must be >= 0 (or null = auto)")
         _check(self.model.input_std > 0, "model.input_std", self.model.input_std, "must be > 0")
         _check(o.lr > 0, "optim.lr", o.lr, "must be > 0")
         _check(o.depthnet_lr_scale >= 0, "optim.depthnet_lr_scale", o.depthnet_lr_scale,

@@ -52,8 +52,24 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
                    "defaults are bf16 + channels_last, as accurate and faster on CPU)")
     for title, cls in SECTIONS.items():
         add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
+    workers = p._option_string_actions["--workers"]  # the data.workers flag: auto or N
+    workers.type, workers.metavar = workers_value, "auto|N"
     add_flags(p, options_class(method), "options")
     return p
+
+
+def workers_value(text: str) -> int | str:
+    """``--workers``: ``auto`` (kept as the word until :func:`build_fit_config`) or an
+    integer >= 0; anything else is argparse's one-line error (exit 2)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto or an integer >= 0")
+    return n
 
 
 def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
@@ -94,6 +110,8 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                 raise UsageError("--fp32 turns bf16 and channels_last off: drop --bf16 / "
                                  "--channels-last or --fp32")
             given.update(bf16=False, channels_last=False)
+        if title == "data" and given.get("workers") == "auto":
+            given["workers"] = None  # decided when the run starts (trainer.feed)
         cfg = cfg.replace(**{title: dataclasses.replace(getattr(cfg, title), **given)})
     cfg = cfg.replace(options=dataclasses.replace(
         cfg.options, **flag_values(args, type(cfg.options), "options")))
@@ -101,6 +119,9 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
         load_checkpoint(args.init)  # fail now (one line) rather than after setup
         cfg = cfg.replace(init=str(args.init))
     cfg.validate()
+    if resume and cfg.data.workers is None and resolve_data_arg(cfg.data.root) is not None:
+        raise UsageError(f"--workers auto: {run_dir} streams with the worker count it started "
+                         "with (its batch order depends on it); drop --workers to keep it")
     run = Path(args.out)
     if not resume and (run / "last.pt").exists():
         raise UsageError(f"{run} already holds a run: pass --resume or choose another --out")

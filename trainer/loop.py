@@ -35,8 +35,10 @@ from stillbox_gen.safepath import remove_stale
 from .checkpoint import CheckpointError, load_checkpoint, load_models, save_checkpoint, unwrap
 from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
-from .data.streaming import make_train_loader, train_datasets
+from .data.streaming import is_stream, make_train_loader, train_datasets
 from .device import resolve_device, resolve_fast_path
+from .errors import ConfigError
+from .feed import resolve_workers
 from .finetune import apply_phase, drop_frozen_grads, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
@@ -191,7 +193,16 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         models = {n: _ddp(m, device) for n, m in models.items()}
 
     # ---- data (a folder, or scenes rendered on the fly: --data stream:PRESET)
+    if resume and cfg.data.workers is None and is_stream(cfg.data.root):
+        raise ConfigError("data.workers is auto in a resumed stream run: give the count it "
+                          "started with (its RUN/config.json holds it)")
     train_ds, val_ds = train_datasets(method, cfg)
+    # --workers auto: decided once (a stream: a short calibration, said once) and saved in
+    # config.json, so --resume and --config keep the stream's batch order (trainer.feed)
+    optim_cfg = cfg.optim
+    cfg = resolve_workers(cfg, method, models, train_ds, device,
+                          lambda ms: build_optimizer(param_groups(ms, optim_cfg), optim_cfg,
+                                                     device), say=say, rank=rank, world=world)
     pin = device.type == "cuda"
     loader = iter(make_train_loader(train_ds, t.batch_size, cfg.data.workers, t.seed, rank,
                                     world, start_step, pin))

@@ -43,6 +43,8 @@ FIT = [
     (["--data", "{root}", "--loss-weights", "1", "1", "1", "1", "-1"], "loss_weights"),
     (["--data", "{root}", "--frame-shift", "0"], "frame_shift=0"),
     (["--data", "{root}", "--bogus-flag"], "--bogus-flag"),
+    (["--data", "{root}", "--workers", "-3"], "'-3' is not auto"),
+    (["--data", "{root}", "--workers", "lots"], "'lots' is not auto"),
 ]
 
 

@@ -194,7 +194,7 @@ class SfMLearnerMethod:
                            spec.samples_per_scene)
         return open_stream(spec, make, lambda seqs: sequence_windows(
             seqs, o.seq_length, o.frame_gap, with_depth=True, image_size=o.image_size),
-            in_subprocess=d.workers > 0)
+            in_subprocess=d.workers != 0)  # None = auto: >= 1
 
     def training_step(self, models, batch, cfg):
         loss, logs, errs, _ = losses(models, batch, cfg.options)

@@ -117,7 +117,7 @@ class SupervisedMethod:
         make = PairChunk(d.frame_shift, d.max_depth, d.nominal_displacement, cfg.train.seed,
                          o.swap, o.flips, spec.samples_per_scene)
         return open_stream(spec, make, lambda seqs: self._val_pairs(cfg, seqs),
-                           in_subprocess=d.workers > 0)
+                           in_subprocess=d.workers != 0)  # None = auto: >= 1
 
     @staticmethod
     def _val_pairs(cfg: RunConfig, sequences) -> EvalPairs:

@@ -360,7 +360,7 @@ class UnsupervisedMethod:
                            spec.samples_per_scene, with_depth=o.supervise_depth)
         return open_stream(spec, make, lambda seqs: sequence_windows(
             seqs, o.seq_length, o.frame_gap, with_depth=True, image_size=o.image_size),
-            in_subprocess=d.workers > 0)
+            in_subprocess=d.workers != 0)  # None = auto: >= 1
 
     def training_step(self, models, batch, cfg):
         return training_step(models, batch, cfg)
