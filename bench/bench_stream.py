@@ -13,6 +13,9 @@ GL context, first scenes) is excluded:
   Adam, ``--threads`` torch threads) fed by each loader, and on one fixed in-memory batch
   (the upper bound: what training alone consumes).
 
+``--workers 1 2 auto``: ``auto`` is the count ``fit --workers auto`` picks (trainer.feed: a
+calibration of render and step cost, printed with its figures), for the stream rows.
+
 Streaming keeps up when ``train(stream)`` is close to ``train(fixed batch)``. Because
 wall-clock rates on a shared machine depend on what else runs, ``--cpu-cost`` also measures
 CPU seconds (``time.process_time``, in one process, one torch thread) per sample: of
@@ -24,6 +27,7 @@ optionally JSON. CPU numbers: docs/studies.md.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -42,6 +46,8 @@ from trainer.config import DataConfig, RunConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, batch_to, load_sequences  # noqa: E402
 from trainer.data.streaming import make_train_loader, train_datasets  # noqa: E402
 from trainer.device import resolve_device  # noqa: E402
+from trainer.feed import resolve_workers  # noqa: E402
+from trainer.finetune import param_groups  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
 from trainer.methods import get_method  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
@@ -62,6 +68,18 @@ def run_cfg(size: int, batch: int, workers: int, threads: int) -> RunConfig:
     return RunConfig(method="supervised", options=SupervisedOptions(),
                      data=DataConfig(root=spec, workers=workers),
                      train=TrainConfig(batch_size=batch, threads=threads)).validate()
+
+
+def auto_workers(size: int, batch: int, threads: int, device) -> int:
+    """What ``fit --workers auto`` picks for this stream, batch and device (it says why)."""
+    cfg = run_cfg(size, batch, 0, threads)
+    cfg = cfg.replace(data=dataclasses.replace(cfg.data, workers=None))
+    method = SupervisedMethod()
+    models = {k: m.to(device) for k, m in method.build_models(cfg).items()}
+    train, _ = train_datasets(method, cfg)
+    cfg = resolve_workers(cfg, method, models, train, device, lambda ms: build_optimizer(
+        param_groups(ms, cfg.optim), cfg.optim, device))
+    return cfg.data.workers
 
 
 def loader(kind: str, root: Path, cfg: RunConfig):
@@ -144,7 +162,8 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--warmup", type=int, default=16,
                    help="batches before timing: > 4 x workers, the DataLoader prefetch")
-    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--workers", nargs="+", default=["1", "2"],
+                   help="DataLoader worker counts; 'auto' = fit's choice (stream rows only)")
     p.add_argument("--threads", type=int, default=2, help="torch threads of the training process")
     p.add_argument("--device", default="auto")
     p.add_argument("--json", type=Path)
@@ -170,13 +189,20 @@ def main() -> int:
         print(f"{size:>4}px  fixed batch            train {fixed:7.1f} samples/s", flush=True)
         for kind in ("disk", "stream"):
             for w in a.workers:
+                if w == "auto" and kind == "disk":
+                    continue
+                label = w
+                if w == "auto":
+                    w = auto_workers(size, a.batch, a.threads, device)
+                    label = f"auto={w}"
+                w = int(w)
                 cfg = run_cfg(size, a.batch, w, a.threads)
                 data = data_rate(loader(kind, root, cfg), a.steps, a.warmup)
                 train = train_rate({"it": loader(kind, root, cfg), "fixed": False}, cfg,
                                    a.steps, a.warmup, device)
                 results.append({"size": size, "source": kind, "workers": w, "data": data,
-                                "train": train})
-                print(f"{size:>4}px  {kind:<6} {w} worker(s)   data {data:7.1f}   "
+                                "train": train, "label": str(label)})
+                print(f"{size:>4}px  {kind:<6} {label:>6} worker(s)   data {data:7.1f}   "
                       f"train {train:7.1f} samples/s", flush=True)
     info = {"device": str(device), "threads": a.threads, "batch": a.batch, "cpus": os.cpu_count(),
             "preset": PRESET, "results": results}
