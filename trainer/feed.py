@@ -12,8 +12,8 @@ stays reproducible. An explicit ``--workers N`` is used as given.
 
   ``r``: CPU seconds to make one streamed training sample (render, JPEG round trip, pair or
   window making), in a worker process like the real ones (``time.process_time``, so the
-  renderer's own threads count), over :data:`PROBE_SCENES` scenes after one warm-up scene
-  (GL context, texture bank, first upload);
+  renderer's own threads count), over :data:`PROBE_SCENES` scenes after a warm-up (GL
+  context, every texture of the bank, one scene: costs the first scenes of a worker pay once);
   ``s``: wall seconds per sample of the run's training step (forward, loss, backward,
   optimiser) on the run's device, batch size, precision and threads, on a real streamed
   batch and on copies of the models and optimiser (the run itself is untouched, RNG included),
@@ -57,7 +57,7 @@ DISK_WORKERS = 2
 #: Headroom over the measured need (module docstring).
 MARGIN = 1.25
 #: Scenes timed by the render probe (after one untimed warm-up scene).
-PROBE_SCENES = 2
+PROBE_SCENES = 3
 #: Training steps of the calibration: untimed, then timed.
 STEP_WARMUP, STEP_TIMED = 1, 2
 
@@ -116,8 +116,9 @@ class _RenderProbe(IterableDataset):
         self.stream, self.per_scene = stream, per_scene
 
     def __iter__(self):
+        self.stream.warm_up()  # GL context, every texture of the bank
         it = iter(self.stream)
-        first = list(islice(it, self.per_scene))  # warm-up scene: GL context, textures
+        first = list(islice(it, self.per_scene))  # warm-up scene: first draw, uploads
         t0 = time.process_time()
         timed = list(islice(it, self.per_scene * PROBE_SCENES))
         cpu = time.process_time() - t0

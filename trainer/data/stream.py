@@ -127,6 +127,14 @@ class SceneStream(IterableDataset):
             self._pid = os.getpid()
         return self._renderer
 
+    def warm_up(self) -> None:
+        """Create this process's renderer and every texture of the bank now, which the first
+        scenes would otherwise pay for as they use them (a steady-state cost measurement
+        starts after this: trainer.feed)."""
+        self._ensure_renderer()
+        for texture_id in self._bank.ids:
+            self._bank.get(texture_id)
+
     def render(self, scene_index: int) -> RenderedSequence:
         renderer = self._ensure_renderer()
         return render_scene(self.cfg, scene_index, self._bank, renderer, self.resolution,
