@@ -54,6 +54,7 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
         add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
     workers = p._option_string_actions["--workers"]  # the data.workers flag: auto or N
     workers.type, workers.metavar = workers_value, "auto|N"
+    workers.help = workers.help.replace("(default: None)", "(default: auto)")
     add_flags(p, options_class(method), "options")
     return p
 

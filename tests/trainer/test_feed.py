@@ -4,6 +4,7 @@ and a stream run that records the chosen integer, which --resume and --config ke
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 import torch
@@ -49,8 +50,6 @@ def test_explain_names_the_measured_figures():
 
 
 def test_usable_cores_is_the_affinity():
-    import os
-
     assert usable_cores() == len(os.sched_getaffinity(0))
 
 
