@@ -24,9 +24,11 @@ def direct_light(normals: np.ndarray, lights: Sequence) -> np.ndarray:
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     if not len(lights):
         return np.ones(len(n), np.float32)
-    L = np.array([light.direction for light in lights], dtype=np.float64)  # (K, 3)
+    # (3, K) in C order: ``n @ L.T`` to the bit, without numpy's slow transposed-operand path.
+    LT = np.array([light.direction for light in lights], dtype=np.float64).T.copy()
     w = np.array([light.intensity for light in lights], dtype=np.float64)  # (K,)
-    return np.clip(np.maximum(n @ L.T, 0.0) @ w, 0.0, 1.0).astype(np.float32)
+    d = n @ LT
+    return np.clip(np.maximum(d, 0.0, out=d) @ w, 0.0, 1.0).astype(np.float32)
 
 
 def shade(direct: np.ndarray, ambient: float) -> np.ndarray:

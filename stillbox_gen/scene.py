@@ -70,11 +70,20 @@ def _rotations(q: np.ndarray) -> np.ndarray:
     """``(..., 4)`` Gaussian draws -> ``(..., 3, 3)`` uniform random rotations (as in
     geometry.random_rotation, vectorised)."""
     w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = (
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w))
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = (
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w))
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = (
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+    return R
+
+
+def _by_kind(code: np.ndarray, values: dict[int, object]) -> np.ndarray:
+    """``values[code]`` elementwise (a value per kind code: an array broadcastable with
+    ``code`` or a scalar); what np.select over the kind masks gives, in one pass."""
+    return np.choose(code, [values[k] for k in range(len(PRIMITIVE_KINDS))])
 
 
 def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray):
@@ -85,27 +94,37 @@ def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray):
     height = size * lo * (hi / lo) ** aspect
     ratio = TORUS_RATIO_RANGE[0] + (TORUS_RATIO_RANGE[1] - TORUS_RATIO_RANGE[0]) * aspect
     major = 0.5 * size / (1.0 + ratio)  # outer diameter = 2 (R + r) = size
-    cube, sphere, torus = code == _CUBE, code == _SPHERE, code == _TORUS
-    revolve = (code == _CONE) | (code == _CYLINDER)
-    p1 = np.select([cube, torus], [size, major], 0.5 * size)
-    p2 = np.select([revolve, torus], [height, ratio * major], 0.0)
-    bound = np.select([cube, sphere, revolve], [size * (math.sqrt(3) / 2), 0.5 * size,
-                                                np.hypot(0.5 * size, 0.5 * height)], 0.5 * size)
+    half = 0.5 * size
+    p1 = _by_kind(code, {_CUBE: size, _SPHERE: half, _CONE: half, _TORUS: major,
+                         _CYLINDER: half})
+    p2 = _by_kind(code, {_CUBE: 0.0, _SPHERE: 0.0, _CONE: height, _TORUS: ratio * major,
+                         _CYLINDER: height})
+    revolve = np.hypot(half, 0.5 * height)
+    bound = _by_kind(code, {_CUBE: size * (math.sqrt(3) / 2), _SPHERE: half, _CONE: revolve,
+                            _TORUS: half, _CYLINDER: revolve})
     return p1, p2, bound
 
 
 def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Support function ``max_{x in shape} n . x`` of the analytic shapes. code/p1/p2: ``(M,)``;
     n: ``(M, A, 3)`` unit directions in the object frame. Returns ``(M, A)``."""
+    return _support_pair(code, p1, p2, n)[0]
+
+
+def _support_pair(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``(_support(.., n), _support(.., -n))`` from shared terms: every shape but the cone is
+    symmetric about its centre, and with ``x = h c / 2`` (c = n_z) and ``y = r s`` the cone's
+    support is ``max(x, y - x)`` along n and ``max(-x, x + y)`` along -n (the same bits as
+    evaluating the formula at -n: negation is exact)."""
     c, s = n[..., 2], np.sqrt(np.maximum(1.0 - n[..., 2] ** 2, 0.0))
     a, b = p1[:, None], p2[:, None]
-    cube = 0.5 * a * np.abs(n).sum(-1)
-    cone = np.maximum(0.5 * b * c, -0.5 * b * c + a * s)  # apex at +h/2, base rim at -h/2
-    cyl = 0.5 * b * np.abs(c) + a * s
-    torus = a * s + b
+    x, y = 0.5 * b * c, a * s
     k = code[:, None]
-    return np.select([k == _CUBE, k == _SPHERE, k == _CONE, k == _TORUS],
-                     [cube, a + 0 * c, cone, torus], cyl)
+    pos = _by_kind(k, {_CUBE: 0.5 * a * np.abs(n).sum(-1), _SPHERE: a + 0 * c,
+                       _CONE: np.maximum(x, -x + y),  # apex at +h/2, base rim at -h/2
+                       _TORUS: y + b, _CYLINDER: 0.5 * b * np.abs(c) + y})
+    return pos, np.where(k == _CONE, np.maximum(-x, x + y), pos)
 
 
 def _sample_box_pose(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
@@ -180,8 +199,7 @@ def _place(rng, cfg, codes, frontal, extents, R_box, origin_box, path_end):
         u = np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t], -1)  # world direction
         # Box axes in each object frame -> extent of the unit-size object along them.
         n_axes = np.einsum("ki,mkj->mij", R_box, R_obj)
-        h_pos = _support(code, p1_unit, p2_unit, n_axes)
-        h_neg = _support(code, p1_unit, p2_unit, -n_axes)
+        h_pos, h_neg = _support_pair(code, p1_unit, p2_unit, n_axes)
         s_max = _max_distance(u @ R_box, ang, h_pos, h_neg, low, high)
         fits = s_max >= d_lo
         hi_d = np.clip(s_max, d_lo, d_hi)
@@ -254,14 +272,20 @@ def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarra
     segments = {"cube": (), "sphere": tuple(cfg.sphere_segments),
                 "cone": (cfg.revolve_segments,), "cylinder": (cfg.revolve_segments,),
                 "torus": tuple(cfg.torus_segments)}
+    T_obj = np.zeros((n, 4, 4))  # make_transform(R_obj[i], centre[i]) for every i at once
+    T_obj[:, :3, :3], T_obj[:, :3, 3], T_obj[:, 3, 3] = R_obj, centre, 1.0
     prims = []
-    for i in range(n):
-        kind = PRIMITIVE_KINDS[codes[i]]
-        a, b = float(p1[i]), float(p2[i])
-        params = {"cube": {"extents": [a, a, a]}, "sphere": {"radius": a},
-                  "torus": {"major_radius": a, "minor_radius": b}}.get(
-            kind, {"radius": a, "height": b})
-        prims.append(Primitive(kind, params, segments[kind], make_transform(R_obj[i], centre[i]),
-                               texture_ids[prim_tex[i]]))
+    for i, (code, a, b, tex) in enumerate(zip(codes.tolist(), p1.tolist(), p2.tolist(),
+                                              prim_tex.tolist(), strict=True)):
+        kind = PRIMITIVE_KINDS[code]
+        if kind == "cube":
+            params = {"extents": [a, a, a]}
+        elif kind == "sphere":
+            params = {"radius": a}
+        elif kind == "torus":
+            params = {"major_radius": a, "minor_radius": b}
+        else:
+            params = {"radius": a, "height": b}
+        prims.append(Primitive(kind, params, segments[kind], T_obj[i], texture_ids[tex]))
     box = Box(extents, T_world_box, tuple(texture_ids[j] for j in wall_tex), texture_scale)
     return Scene(box, tuple(prims), lights)

@@ -32,7 +32,7 @@ class SceneError(ValueError):
 
 def _frozen(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.array(a, dtype=np.float64)  # a copy: the caller's array stays theirs
-    if arr.shape != shape or not np.all(np.isfinite(arr)):
+    if arr.shape != shape or not np.isfinite(arr).all():
         raise SceneError(f"{name} must be a finite {shape} array, got shape {arr.shape}")
     arr.setflags(write=False)
     return arr
@@ -95,8 +95,8 @@ class Primitive:
         if set(self.params) != set(PARAM_KEYS[self.kind]):
             raise SceneError(f"{self.kind} params must be {PARAM_KEYS[self.kind]}, "
                              f"got {sorted(self.params)}")
-        params = {k: (float(v) if np.ndim(v) == 0 else [float(x) for x in v])
-                  for k, v in self.params.items()}
+        params = {k: (float(v) if isinstance(v, float) or np.ndim(v) == 0
+                      else [float(x) for x in v]) for k, v in self.params.items()}
         object.__setattr__(self, "params", params)
         object.__setattr__(self, "segments", tuple(int(s) for s in self.segments))
         object.__setattr__(self, "T_world_obj", _frozen(self.T_world_obj, (4, 4), "T_world_obj"))

@@ -6,12 +6,12 @@ Pure numpy, deterministic given the rng. World = camera frame of frame 0.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from .config import TrajectoryConfig
 from .geometry import (
-    make_transform,
     quat_from_matrix,
     random_direction_in_cone,
     random_unit_vector,
@@ -54,18 +54,25 @@ class Motion:
         return self.times[:, None] * self.velocity[None, :]
 
     def rotations(self) -> np.ndarray:
-        """``(N, 3, 3) float64`` ``R_world_cam(t) = exp(t [w]x)``."""
-        return np.stack([so3_exp(t * self.angular_velocity) for t in self.times])
+        """``(N, 3, 3) float64`` ``R_world_cam(t) = exp(t [w]x)`` (a fresh array)."""
+        return self._frames[0].copy()
 
     def poses(self) -> np.ndarray:
         """``(N, 4, 4) float64`` ``T_world_cam`` per frame; frame 0 is the identity."""
-        return np.stack(
-            [make_transform(R, c) for R, c in zip(self.rotations(), self.positions(), strict=True)]
-        )
+        T = np.zeros((self.num_frames, 4, 4))
+        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = self._frames[0], self.positions(), 1.0
+        return T  # = make_transform(R_k, c_k) per frame, stacked
 
     def quaternions(self) -> np.ndarray:
         """``(N, 4) float64`` ``[w, x, y, z]`` of ``R_world_cam`` per frame."""
-        return np.stack([quat_from_matrix(R) for R in self.rotations()])
+        return self._frames[1].copy()
+
+    @cached_property
+    def _frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rotations and their quaternions, computed once per motion (poses, quaternions and
+        the metadata all need them; each is Rodrigues / Shepperd per frame, in Python)."""
+        R = np.stack([so3_exp(t * self.angular_velocity) for t in self.times])
+        return R, np.stack([quat_from_matrix(r) for r in R])
 
     def path_end(self) -> np.ndarray:
         """``(3,)`` camera centre at the last frame (the path is the segment 0 -> path_end)."""
