@@ -184,6 +184,7 @@ def _quad_pattern(inward: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 _QUADS = {inward: _quad_pattern(inward) for inward in (False, True)}
 _CUBE_NORMALS = _readonly(_QUADS[False][2].reshape(-1, 3).astype(np.float32))
 _QUAD_FACES_U32 = _readonly(_QUAD_FACES.astype(np.uint32))
+_CUBE_UV = _readonly((_CORNERS + 0.5)[None].repeat(6, 0).reshape(-1, 2).astype(np.float32))
 
 
 def _face_quads(extents, inward: bool) -> tuple[np.ndarray, ...]:
@@ -206,8 +207,11 @@ def cube_mesh(extents) -> MeshData:
     """Box of side lengths ``extents`` (3,) centred at the origin; 24 vertices, 12 triangles.
     Each face shows the texture once along its longer side, unstretched."""
     pos, sr, size, _, _ = _face_quads(extents, inward=False)
-    uv = (sr + 0.5 * size[:, None]) / size.max(axis=1)[:, None, None]
-    return MeshData(pos.reshape(-1, 3).astype(np.float32), uv.reshape(-1, 2).astype(np.float32),
+    if size.min() == size.max():  # all sides equal: every uv is (0 or a) / a, 0 or 1
+        uv = _CUBE_UV
+    else:
+        uv = ((sr + 0.5 * size[:, None]) / size.max(axis=1)[:, None, None]).reshape(-1, 2)
+    return MeshData(pos.reshape(-1, 3).astype(np.float32), uv.astype(np.float32),
                     _QUAD_FACES_U32, _CUBE_NORMALS)
 
 
@@ -217,8 +221,14 @@ def sphere_mesh(radius: float, n_lon: int, n_lat: int) -> MeshData:
     the unit sphere is built once per tessellation and scaled."""
     r = _positive("sphere radius", radius)
     unit = _unit_sphere(int(n_lon), int(n_lat))
-    return MeshData((unit.positions.astype(np.float64) * r).astype(np.float32), unit.uv,
+    return MeshData((_unit_sphere64(int(n_lon), int(n_lat)) * r).astype(np.float32), unit.uv,
                     unit.faces, unit.normals)
+
+
+@lru_cache(maxsize=16)
+def _unit_sphere64(n_lon: int, n_lat: int) -> np.ndarray:
+    """The unit sphere's float32 positions as float64 (exact), ready to scale."""
+    return _readonly(_unit_sphere(n_lon, n_lat).positions.astype(np.float64))
 
 
 @lru_cache(maxsize=16)
@@ -276,17 +286,26 @@ def cylinder_mesh(radius: float, height: float, n: int) -> MeshData:
 
 @lru_cache(maxsize=64)
 def _cone_parts(n: int) -> tuple:
-    """What a cone of n sections shares with every other: ``sin(pi / n)``, ``0..n``, the
-    (cos, sin) of the base ring's n + 1 and the side triangles' n mid angles ``(2, 2n + 1)``,
-    faces (side, then base cap) ``(3n, 3) uint32``."""
+    """What a cone of n sections shares with every other: ``sin(pi / n)``, ``0..n``; vertex
+    templates that one multiply by the radius / height turns into the cone's own numbers
+    (x, y are cos, sin or 0, z +-1/2: each entry is then the straightforward product, bit for
+    bit): positions ``(3n + 3, 3)`` (times (r, r, h)), side normals ``(2n + 1, 3)`` (times
+    (h, h, r), then / slant), cap UVs ``(n + 2, 2)`` (times r, then / slant: (-x, y), the
+    centre's -0.0 included); faces (side, then base cap) ``(3n, 3) uint32``."""
     c, s = _ring(n)
     mid = 2 * np.pi * (np.arange(n) + 0.5) / n
     i = np.arange(n)
     faces = np.concatenate([np.stack([i, i + 1, n + 1 + i], 1),  # (B_i, B_i+1, apex_i)
                             _fan_faces(0, 1, n, reverse=True) + (2 * n + 1)])
-    cs = np.stack([np.concatenate([c, np.cos(mid)]), np.concatenate([s, np.sin(mid)])])
-    return (np.sin(np.pi / n), np.arange(n + 1), _readonly(cs),
-            _readonly(faces.astype(np.uint32)))
+    zero, one = np.zeros(n), np.ones(2 * n + 1)
+    ring = np.stack([c, s, np.full(n + 1, -0.5)], 1)
+    pos = np.concatenate([ring, np.stack([zero, zero, np.full(n, 0.5)], 1), [[0.0, 0.0, -0.5]],
+                          ring])
+    side_nrm = np.stack([np.concatenate([c, np.cos(mid)]), np.concatenate([s, np.sin(mid)]),
+                         one], 1)
+    cap_uv = np.concatenate([[[-0.0, 0.0]], np.stack([-c, s], 1)])
+    return (np.sin(np.pi / n), np.arange(n + 1), _readonly(pos), _readonly(side_nrm),
+            _readonly(cap_uv), _readonly(faces.astype(np.uint32)))
 
 
 def cone_mesh(radius: float, height: float, n: int) -> MeshData:
@@ -296,26 +315,19 @@ def cone_mesh(radius: float, height: float, n: int) -> MeshData:
     Vertices: base ring (n + 1), one apex per side triangle (n: its own normal), then the base
     cap's centre and ring (n + 2, planar UV at the side's metric scale)."""
     r, h, n = _positive("cone radius", radius), _positive("cone height", height), int(n)
-    sin_step, steps, cs, faces = _cone_parts(n)
+    sin_step, steps, pos_t, nrm_t, cap_uv_t, faces = _cone_parts(n)
     slant = float(np.hypot(r, h))
     beta = 2.0 * np.arcsin(r * sin_step / slant)  # apex angle of one side triangle
     psi = -0.5 * np.pi - 0.5 * n * beta + beta * steps  # developed directions
     b, a = n + 1, 2 * n + 1  # ends of the base ring and of the apexes
-    ring = (r * cs[:, :b]).T  # (n + 1, 2): x, y of the base ring
-    pos = np.empty((3 * n + 3, 3), np.float32)
-    pos[:b, :2], pos[:b, 2] = ring, -0.5 * h
-    pos[b:a] = (0.0, 0.0, 0.5 * h)
-    pos[a] = (0.0, 0.0, -0.5 * h)
-    pos[a + 1:, :2], pos[a + 1:, 2] = ring, -0.5 * h
     uv = np.empty((3 * n + 3, 2), np.float32)
     uv[:b, 0], uv[:b, 1] = 0.0 + np.cos(psi), 1.0 + np.sin(psi)  # apex at (0, 1)
     uv[b:a] = (0.0, 1.0)
-    uv[a] = (-1.0 * 0.0 / slant, 0.0 / slant)  # the cap: (-x, y) / slant, unmirrored below
-    uv[a + 1:, 0], uv[a + 1:, 1] = -1.0 * ring[:, 0] / slant, ring[:, 1] / slant
+    uv[a:] = cap_uv_t * r / slant  # the cap: (-x, y) / slant, unmirrored seen from below
     nrm = np.empty((3 * n + 3, 3), np.float32)
-    nrm[:a, :2], nrm[:a, 2] = (h * cs / slant).T, r / slant
+    nrm[:a] = nrm_t * (h, h, r) / slant
     nrm[a:] = (0.0, 0.0, -1.0)
-    return MeshData(pos, uv, faces, nrm)
+    return MeshData((pos_t * (r, r, h)).astype(np.float32), uv, faces, nrm)
 
 
 def torus_repeats(major_radius: float, minor_radius: float) -> tuple[int, int]:
@@ -325,7 +337,7 @@ def torus_repeats(major_radius: float, minor_radius: float) -> tuple[int, int]:
     R, r = major_radius, minor_radius
     best = None
     for k_tube in (1, 2, 3):
-        ideal = k_tube * np.sqrt(R * R - r * r) / r
+        ideal = k_tube * math.sqrt(R * R - r * r) / r
         for k_axis in (max(1, int(ideal)), int(ideal) + 1):
             hi, lo = (R + r) * k_tube / (r * k_axis), (R - r) * k_tube / (r * k_axis)
             worst = max(hi, 1.0 / lo)
