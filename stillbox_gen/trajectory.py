@@ -70,7 +70,13 @@ class Motion:
     @cached_property
     def _frames(self) -> tuple[np.ndarray, np.ndarray]:
         """Rotations and their quaternions, computed once per motion (poses, quaternions and
-        the metadata all need them; each is Rodrigues / Shepperd per frame, in Python)."""
+        the metadata all need them; each is Rodrigues / Shepperd per frame, in Python).
+        Without rotation both are what the formulas give for a zero rotation vector, exactly:
+        the identity and ``[1, 0, 0, 0]`` (all zeros +0.0)."""
+        if not self.has_rotation:
+            quat = np.zeros((self.num_frames, 4))
+            quat[:, 0] = 1.0
+            return np.broadcast_to(np.eye(3), (self.num_frames, 3, 3)).copy(), quat
         R = np.stack([so3_exp(t * self.angular_velocity) for t in self.times])
         return R, np.stack([quat_from_matrix(r) for r in R])
 
