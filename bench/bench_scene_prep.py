@@ -1,5 +1,6 @@
 """CPU cost of preparing scenes, per item: procedural textures (target < 50 ms per 256x256
-texture), scene sampling and meshing (target < 100 ms per scene; ~5 ms on a quiet core).
+texture), scene sampling and meshing (target < 100 ms per scene; ~3.5 ms each for a
+``stillbox`` scene on a busy core).
 
     .venv/bin/python bench/bench_scene_prep.py [--repeats 5] [--size 256] [--scenes 20]
 
@@ -26,12 +27,12 @@ from stillbox_gen.pipeline import build_scene  # noqa: E402
 from stillbox_gen.textures import PROC_KINDS, TextureBank, procedural_texture  # noqa: E402
 
 
-def _times(fn, repeats: int) -> list[float]:
+def _times(fn, repeats: int, clock=time.perf_counter) -> list[float]:
     out = []
     for n in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn(n)
-        out.append(1e3 * (time.perf_counter() - t0))
+        out.append(1e3 * (clock() - t0))
     return out
 
 
@@ -51,6 +52,20 @@ def main() -> int:
                  _times(lambda n: build_scene(cfg, 1000 + n, bank), a.repeats)))
     rows.append(("mesh one scene", 100.0,
                  _times(lambda n: scene_meshes(specs[n % len(specs)].scene), a.repeats)))
+    # Per scene over --scenes scenes, process CPU time (robust to other processes), as the
+    # pipeline pays it: sampling includes the motion's poses and quaternions (metadata).
+    k = len(specs)
+
+    def sample_all(n: int) -> None:
+        for i in range(k):
+            spec = build_scene(cfg, 2000 + n * k + i, bank)  # fresh scenes: nothing cached
+            spec.motion.poses(), spec.motion.quaternions()
+
+    rows.append((f"sample + poses, per scene of {k} (CPU)", 100.0,
+                 [t / k for t in _times(sample_all, a.repeats, time.process_time)]))
+    rows.append((f"mesh, per scene of {k} (CPU)", 100.0,
+                 [t / k for t in _times(lambda n: [scene_meshes(sp.scene) for sp in specs],
+                                        a.repeats, time.process_time)]))
     print("| item | best ms | median ms | target ms | met |")
     print("|---|---:|---:|---:|---|")
     ok = True
