@@ -78,7 +78,7 @@ def _faces(meshes: list[MeshData], offsets: np.ndarray) -> np.ndarray:
     ``(F, 3) uint32``."""
     if not meshes:
         return np.zeros((0, 3), np.uint32)
-    faces = np.concatenate([m.faces for m in meshes], dtype=np.uint32)
+    faces = np.concatenate([m.faces for m in meshes], dtype=np.uint32, casting="unsafe")
     nf = [m.num_faces for m in meshes]
     shift = np.repeat(np.asarray(offsets, dtype=np.uint32), nf)
     for j in range(3):

@@ -96,3 +96,14 @@ def test_primitives_box_and_transforms_byte_identical():
                   zip(rng.normal(size=(3, 3)), (0.5, 0.3, 0.2), strict=True)]
         nrm = parts[4].normals
         assert same(direct_light(nrm, lights), ref.direct_light(nrm, lights))
+
+
+def test_merge_transformed_of_float64_int64_meshes_and_of_nothing():
+    """MeshData does not force dtypes: float64 arrays and int64 faces merge as before."""
+    rng = np.random.default_rng(3)
+    arrays = (rng.normal(size=(5, 3)), rng.normal(size=(5, 2)), np.array([[0, 1, 2], [2, 3, 4]]),
+              rng.normal(size=(5, 3)))
+    Ts = [make_transform(random_rotation(rng), rng.normal(size=3)) for _ in range(2)]
+    assert_same_mesh(meshes.merge_transformed([meshes.MeshData(*arrays)] * 2, Ts),
+                     ref.merge_transformed([ref.MeshData(*arrays)] * 2, Ts), "float64 parts")
+    assert_same_mesh(meshes.merge_transformed([], []), ref.merge_transformed([], []), "empty")
