@@ -66,7 +66,8 @@ def _world(meshes: list[MeshData], transforms) -> tuple[np.ndarray, np.ndarray, 
         np.matmul(p_obj[sl], AT[k], out=pos[sl])
         np.matmul(n_obj[sl], N[k], out=nrm[sl])
         start += c
-    norm = np.sqrt(np.einsum("vi,vi->v", nrm, nrm))  # einsum: the reference's sum order
+    # einsum as before: it sums (x² + z²) + y² (SIMD pairs), a plain row sum differs in bits.
+    norm = np.sqrt(np.einsum("vi,vi->v", nrm, nrm))
     for j in range(3):  # column by column: numpy is slow on rows of 3 (a loop call per row)
         pos[:, j] += np.repeat(t[:, j], counts)
         nrm[:, j] /= norm
