@@ -37,10 +37,11 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
-def _gt_warp_errors(root, split="train"):
-    """Mean L1 (valid pixels) of frames 0 and 2 warped into frame 1 with GT depth and pose,
-    and the same for the unwarped frames and for the inverse pose (a convention error)."""
-    ds = StillboxSequences(root, split, 3, 1, with_depth=True)
+def _gt_warp_errors(root, split="train", gap=1):
+    """Mean L1 (valid pixels) of frames 0 and 2 of each window (``gap`` frames apart) warped
+    into frame 1 with GT depth and pose, and the same for the unwarped frames and for the
+    inverse pose (a convention error)."""
+    ds = StillboxSequences(root, split, 3, gap, with_depth=True)
     gt, ident, wrong = [], [], []
     for k in range(len(ds)):
         s = ds[k]
@@ -57,10 +58,18 @@ def _gt_warp_errors(root, split="train"):
 
 
 def test_generated_frames_warp_into_neighbours_with_gt_depth_and_pose(tiny_root):
-    """Ties generator and trainer conventions (K, pixel centres, T_i_j, z-depth) together."""
+    """Ties generator and trainer conventions (K, pixel centres, T_i_j, z-depth) together.
+
+    The margin over not warping at all is asserted two frames apart: on the calibrated scenes
+    (format 2 on, median depth ~25 m) one frame moves the image so little that the unwarped
+    error is only ~2x the warp's JPEG + resampling floor (measured 0.498 with Pillow frames,
+    0.501 with simplejpeg's), which measured the motion, not the conventions."""
     gt, ident, wrong = _gt_warp_errors(tiny_root)
-    assert gt < 0.035, gt  # measured 0.021 (JPEG + 64 px texture resampling)
-    assert gt < 0.5 * ident and gt < 0.5 * wrong, (gt, ident, wrong)
+    assert gt < 0.035, gt  # measured 0.014 (JPEG + 64 px texture resampling)
+    assert gt < 0.5 * wrong, (gt, wrong)  # measured 0.35
+    gt, ident, wrong = _gt_warp_errors(tiny_root, gap=2)
+    assert gt < 0.035, gt  # measured 0.015
+    assert gt < 0.5 * ident and gt < 0.5 * wrong, (gt, ident, wrong)  # measured 0.34, 0.25
 
 
 def test_exact_fixture_warps_almost_perfectly(tmp_path):
