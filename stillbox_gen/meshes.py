@@ -107,10 +107,9 @@ def merge_meshes(meshes: list[MeshData]) -> MeshData:
     if not meshes:
         return _mesh(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros((0, 3)), np.zeros((0, 3)))
     offsets = np.cumsum([0] + [m.num_vertices for m in meshes[:-1]])
-    faces = [m.faces + np.uint32(o) for m, o in zip(meshes, offsets, strict=True)]
     return MeshData(np.concatenate([m.positions for m in meshes]),
                     np.concatenate([m.uv for m in meshes]),
-                    np.concatenate(faces),
+                    _faces(meshes, offsets),
                     np.concatenate([m.normals for m in meshes]))
 
 
