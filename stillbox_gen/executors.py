@@ -241,7 +241,7 @@ def _died(exc: BaseException) -> str:
 
 def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
     """Local pool of spawned processes, ``workers`` shards in flight (one per process)."""
-    # imported here: ~40 ms of start-up a one-process run (and every worker) does not need
+    # imported here: ~40 ms of start-up that a run inside this process does not need
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool

@@ -16,8 +16,8 @@ RENDERERS = ("pyrender", "fake")
 def make_bank(cfg: GeneratorConfig, cache_dir=None):
     """The :class:`stillbox_gen.textures.TextureBank` of ``cfg``: the user's photos only with
     ``output.textures_dir`` (like the original: photos, no procedural textures), else the
-    bundled bank. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`; a run passes
-    ``<out>/.stillbox/textures``), None for none."""
+    bundled bank. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`; runs and streams pass
+    ``texture_cache.cache_folder(...)``, the user's shared folder), None for none."""
     from .textures import TextureBank
 
     if cfg.output.textures_dir:

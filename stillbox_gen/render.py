@@ -263,8 +263,8 @@ class PyrenderRenderer:
     world-fixed lights, :mod:`stillbox_gen.lighting`; view-independent, so brightness constancy
     holds in both modes). z_near / z_far: clip planes, metres.
     device_index: EGL device (GPU) to use; None = env ``EGL_DEVICE_ID`` or 0.
-    cache_dir: folder for the driver's mipmap chains (:mod:`texture_cache`; a run passes
-    ``<out>/.stillbox/textures``), None = generate mipmaps in every process.
+    cache_dir: folder for the driver's mipmap chains (:mod:`texture_cache`; the bank's cache
+    folder, ``texture_cache.cache_folder``), None = generate mipmaps in every process.
     cull_back_faces: skip back faces (~1.5x faster on llvmpipe). Relies on the MeshData
     contract: faces counter-clockwise seen from the front (outside; walls: inside the box),
     checked on sampled scenes by tests/gen/test_depth_raycast.py.
