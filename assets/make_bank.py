@@ -92,7 +92,7 @@ def write_readme(rows: list[tuple[str, str, int, str, str]]) -> None:
         "# assets",
         "",
         "`stillbox_gen/photos/` is the bundled photo bank of",
-        "`stillbox_gen.textures.TextureBank.bundled()` (texture ids `photo:<file stem>`). It lives",
+        "`stillbox_gen.world.textures.TextureBank.bundled()` (texture ids `photo:<file stem>`). It lives",
         "inside the package, so an installed wheel carries it (read through `importlib.resources`);",
         "this folder keeps its provenance: this file and `make_bank.py`, which generated it from",
         f"scikit-image {skimage.__version__}'s bundled sample data (`skimage.data`); run it again",

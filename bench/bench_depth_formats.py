@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from stillbox_gen import pipeline
-from stillbox_gen.exr import EXR_COMPRESSIONS, read_exr_depth, write_exr_depth
-from stillbox_gen.geometry import intrinsics_from_fov
-from stillbox_gen.meshes import scene_meshes
-from stillbox_gen.presets import preset_config
-from stillbox_gen.render import make_renderer
-from stillbox_gen.textures import TextureBank
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.dataset.exr import EXR_COMPRESSIONS, read_exr_depth, write_exr_depth
+from stillbox_gen.gl.renderer import make_renderer
+from stillbox_gen.world.geometry import intrinsics_from_fov
+from stillbox_gen.world.meshes import scene_meshes
+from stillbox_gen.world.textures import TextureBank
 
 
 def render_depths(res: int, scenes: int, frames: int) -> list[np.ndarray]:

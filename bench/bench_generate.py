@@ -38,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
-from stillbox_gen.config import JPEG_ENCODERS
-from stillbox_gen.geometry import intrinsics_from_fov
-from stillbox_gen.presets import preset_config
-from stillbox_gen.render import make_renderer
+from stillbox_gen.core.config import JPEG_ENCODERS
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.gl.renderer import make_renderer
+from stillbox_gen.world.geometry import intrinsics_from_fov
 
 
 def _timed(fn) -> tuple[float, float]:
@@ -73,8 +73,8 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
 
     from stillbox_gen import pipeline
-    from stillbox_gen.meshes import scene_meshes
-    from stillbox_gen.textures import TextureBank
+    from stillbox_gen.world.meshes import scene_meshes
+    from stillbox_gen.world.textures import TextureBank
 
     rows = []
     bank = TextureBank.bundled()

@@ -35,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stillbox_gen.presets import FULL_SCENE_COUNTS, preset_config  # noqa: E402
+from stillbox_gen.core.presets import FULL_SCENE_COUNTS, preset_config  # noqa: E402
 from stillbox_gen.run import run_generation  # noqa: E402
 
 

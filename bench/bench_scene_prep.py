@@ -21,10 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stillbox_gen.config import GeneratorConfig  # noqa: E402
-from stillbox_gen.meshes import scene_meshes  # noqa: E402
+from stillbox_gen.core.config import GeneratorConfig  # noqa: E402
 from stillbox_gen.pipeline import build_scene  # noqa: E402
-from stillbox_gen.textures import PROC_KINDS, TextureBank, procedural_texture  # noqa: E402
+from stillbox_gen.world.meshes import scene_meshes  # noqa: E402
+from stillbox_gen.world.textures import PROC_KINDS, TextureBank, procedural_texture  # noqa: E402
 
 
 def _times(fn, repeats: int, clock=time.perf_counter) -> list[float]:

@@ -48,10 +48,10 @@ ROOT = Path(__file__).resolve().parents[1]
 _FIRST_FRAME = textwrap.dedent("""
     import sys, time
     from stillbox_gen.executors import ShardJob, _worker_state
-    from stillbox_gen.geometry import intrinsics_from_fov
-    from stillbox_gen.meshes import scene_meshes
+    from stillbox_gen.world.geometry import intrinsics_from_fov
+    from stillbox_gen.world.meshes import scene_meshes
     from stillbox_gen.pipeline import build_scene
-    from stillbox_gen.presets import preset_config
+    from stillbox_gen.core.presets import preset_config
     cfg = preset_config("stillbox").override({"output.split_fractions": (1.0, 0.0, 0.0)})
     cfg, bank, renderer = _worker_state(ShardJob(cfg.to_json(), sys.argv[1]), None)
     spec = build_scene(cfg, 0, bank)

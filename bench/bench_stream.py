@@ -40,7 +40,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import torch  # noqa: E402
 
-from stillbox_gen.presets import preset_config  # noqa: E402
+from stillbox_gen.core.presets import preset_config  # noqa: E402
 from stillbox_gen.run import run_generation  # noqa: E402
 from trainer.config import DataConfig, RunConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, batch_to, load_sequences  # noqa: E402

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from timing import samples_per_second  # bench/timing.py
 
-from stillbox_gen.geometry import intrinsics_from_fov, make_transform, so3_exp
+from stillbox_gen.world.geometry import intrinsics_from_fov, make_transform, so3_exp
 from trainer.config import DataConfig, OptimConfig, RunConfig
 from trainer.data.sequences import SequenceBatch
 from trainer.loop import build_optimizer

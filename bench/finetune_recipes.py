@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from fixtures import write_box_root, write_footage_folder  # noqa: E402, I001
-from stillbox_gen.index import open_resolution_root  # noqa: E402
+from stillbox_gen.dataset.index import open_resolution_root  # noqa: E402
 from trainer.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig  # noqa: E402
 from trainer.eval.transfer import score  # noqa: E402
 from trainer.loop import fit  # noqa: E402

@@ -34,7 +34,7 @@ def main(argv=None) -> None:
     ap.add_argument("--shading", default="lit", choices=["flat", "lit"])
     args = ap.parse_args(argv)
 
-    from stillbox_gen.render import select_backend
+    from stillbox_gen.gl.renderer import select_backend
 
     os.environ["PYOPENGL_PLATFORM"] = select_backend("auto")  # before pyrender imports OpenGL
     import numpy as np
@@ -46,11 +46,11 @@ def main(argv=None) -> None:
     from PIL import Image
 
     from stillbox_gen import pipeline
-    from stillbox_gen.geometry import intrinsics_from_fov
-    from stillbox_gen.meshes import scene_meshes
-    from stillbox_gen.presets import preset_config
-    from stillbox_gen.render import T_CAM_GL, pyrender_intrinsics
-    from stillbox_gen.textures import TextureBank
+    from stillbox_gen.core.presets import preset_config
+    from stillbox_gen.gl.renderer import T_CAM_GL, pyrender_intrinsics
+    from stillbox_gen.world.geometry import intrinsics_from_fov
+    from stillbox_gen.world.meshes import scene_meshes
+    from stillbox_gen.world.textures import TextureBank
 
     res = args.resolution
     cfg = preset_config("stillbox").override({

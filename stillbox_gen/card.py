@@ -15,10 +15,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from . import FORMAT_VERSION, __version__, index
-from .config import GeneratorConfig
+from . import FORMAT_VERSION, __version__
+from .core.config import GeneratorConfig
+from .dataset import index
+from .dataset.writer import atomic_write_text
 from .pipeline import scene_counts, shard_scenes
-from .writer import atomic_write_text
 
 CARD_FILE = "README.md"
 
@@ -67,8 +68,8 @@ def _depth_text(cfg: GeneratorConfig) -> str:
     else:
         how = "ZIP compression: lossless"
     return (f"`Depth_<scene>_<frame>.exr`: OpenEXR, one float32 channel `Z` = z-depth in "
-            f"metres, {how}. Read with the `OpenEXR` package or `stillbox_gen.index.load_depth`"
-            " (the original loaders read only `.npy`).")
+            f"metres, {how}. Read with the `OpenEXR` package or "
+            "`stillbox_gen.dataset.index.load_depth` (the original loaders read only `.npy`).")
 
 
 def _texture_text(cfg: GeneratorConfig) -> list[str]:
@@ -76,7 +77,7 @@ def _texture_text(cfg: GeneratorConfig) -> list[str]:
         return [f"Photos from the user's folder `{cfg.output.textures_dir}` (texture ids "
                 "`user:<path>`): their licences are those of that collection, not stated "
                 "here. Check them before sharing this dataset."]
-    from .textures import bundled_licences
+    from .world.textures import bundled_licences
 
     lines = ["Bundled photos (texture ids `photo:<name>`), from scikit-image's sample data:",
              "", "| id | source | licence |", "|---|---|---|"]
@@ -169,7 +170,7 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "From this folder, with the stillbox package (`pip install stillbox`):",
         "",
         "```python",
-        "from stillbox_gen.index import open_resolution_root",
+        "from stillbox_gen.dataset.index import open_resolution_root",
         f"seqs = open_resolution_root(\"{r.resolutions[0]}\").sequences(\"train\")",
         "rgb, depth = seqs[0].load_image(0), seqs[0].load_depth(0)   # (H, W, 3) uint8, "
         "(H, W) float32 m",

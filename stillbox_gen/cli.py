@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .boundary import EXIT_FAILED, EXIT_OK, EXIT_USAGE, OneLineParser, UsageError, guarded
-from .config import ConfigError
+from .core.config import ConfigError
 from .generate_args import add_generate_flags, resolve_config
 
 __all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "main"]
@@ -84,7 +84,7 @@ def _add_verify(p: argparse.ArgumentParser) -> None:
 
 
 def _run_verify(args: argparse.Namespace) -> int:
-    from .verify import verify
+    from .tools.verify import verify
 
     if args.reproject < 0 or args.workers < 1:
         raise UsageError("--reproject must be >= 0 and --workers >= 1")
@@ -108,7 +108,7 @@ def _add_preview(p: argparse.ArgumentParser) -> None:
 
 
 def _run_preview(args: argparse.Namespace) -> int:
-    from .preview import pick_root, preview
+    from .tools.preview import pick_root, preview
 
     if args.scenes < 1 or args.frames < 1:
         raise UsageError("--scenes and --frames must be >= 1")
@@ -122,7 +122,7 @@ def _run_preview(args: argparse.Namespace) -> int:
 
 
 def _check_writable(out: Path) -> None:
-    from .writer import output_dir_problem
+    from .dataset.writer import output_dir_problem
 
     problem = output_dir_problem(out)
     if problem:
@@ -138,7 +138,7 @@ def _add_doctor(p: argparse.ArgumentParser) -> None:
 
 
 def _run_doctor(args: argparse.Namespace) -> int:
-    from .doctor import run_doctor
+    from .tools.doctor import run_doctor
 
     return run_doctor(render=not args.no_render, all_devices=args.all_devices)
 
@@ -161,10 +161,10 @@ def _add_export(p: argparse.ArgumentParser) -> None:
 
 
 def _run_export(args: argparse.Namespace) -> int:
-    from .export import export_sfmlearner
+    from .tools.export import export_sfmlearner
 
     if args.format == "webdataset":
-        from .export_wds import export_webdataset
+        from .tools.export_wds import export_webdataset
 
         counts = export_webdataset(args.dir, args.to, resolution=args.resolution,
                                    samples_per_tar=args.samples_per_tar,
@@ -198,8 +198,8 @@ def _add_stats(p: argparse.ArgumentParser) -> None:
 
 
 def _run_stats(args: argparse.Namespace) -> int:
-    from .index import open_resolution_root
-    from .stats import dataset_stats, report_lines
+    from .dataset.index import open_resolution_root
+    from .tools.stats import dataset_stats, report_lines
 
     if args.max_scenes < 0:
         raise UsageError(f"invalid --max-scenes {args.max_scenes}: must be >= 0")
@@ -225,8 +225,8 @@ def _run_stats(args: argparse.Namespace) -> int:
             raise UsageError(str(e)) from None
     print("\n".join(report_lines(stats)))
     if args.out is not None:
-        from .stats_figure import save_figure
-        from .writer import atomic_write_text
+        from .dataset.writer import atomic_write_text
+        from .tools.stats_figure import save_figure
 
         args.out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(args.out / "stats.json", json.dumps(stats, indent=1) + "\n")
@@ -260,11 +260,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .dataset.index import DatasetError
     from .executors import ExecutorError
-    from .index import DatasetError
     from .run import RunError
-    from .scene import SceneError
-    from .textures import TextureError
+    from .world.scene import SceneError
+    from .world.textures import TextureError
 
     argv = list(sys.argv[1:] if argv is None else argv)
 

@@ -117,10 +117,10 @@ def _worker_state(job: ShardJob, device_index: int | None):
         release_worker_state()
         import json
 
-        from .config import GeneratorConfig
+        from .core.config import GeneratorConfig
+        from .dataset.writer import STATE_DIR
         from .factories import make_bank, make_renderer
-        from .texture_cache import cache_folder
-        from .writer import STATE_DIR
+        from .world.texture_cache import cache_folder
 
         cfg = GeneratorConfig.from_dict(json.loads(job.cfg_json))
         bank = make_bank(cfg, cache_dir=cache_folder(Path(job.out) / STATE_DIR))

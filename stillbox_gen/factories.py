@@ -8,17 +8,17 @@ process never imports OpenGL).
 
 from __future__ import annotations
 
-from .config import GeneratorConfig
+from .core.config import GeneratorConfig
 
 RENDERERS = ("pyrender", "fake")
 
 
 def make_bank(cfg: GeneratorConfig, cache_dir=None):
-    """The :class:`stillbox_gen.textures.TextureBank` of ``cfg``: the user's photos only with
+    """The :class:`stillbox_gen.world.textures.TextureBank` of ``cfg``: the user's photos only with
     ``output.textures_dir`` (like the original: photos, no procedural textures), else the
     bundled bank. ``cache_dir``: on-disk texel cache (:mod:`texture_cache`; runs and streams pass
     ``texture_cache.cache_folder(...)``, the user's shared folder), None for none."""
-    from .textures import TextureBank
+    from .world.textures import TextureBank
 
     if cfg.output.textures_dir:
         return TextureBank.from_dir(cfg.output.textures_dir, num_procedural=0,
@@ -31,10 +31,10 @@ def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | Non
     ``cfg.render``, textures from ``bank``, mipmaps cached next to the bank's texels) or
     ``"fake"`` (no GL)."""
     if kind == "fake":
-        from .render_fake import FakeRenderer
+        from .gl.fake import FakeRenderer
 
         return FakeRenderer()
-    from .render import make_renderer as make_gl_renderer
+    from .gl.renderer import make_renderer as make_gl_renderer
 
     return make_gl_renderer(cfg.render, bank.get, device_index=device_index,
                             cache_dir=getattr(bank, "cache_dir", None))

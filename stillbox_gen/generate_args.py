@@ -3,7 +3,7 @@
 Precedence: the ``--preset``, then a ``--config`` file (a full or partial config, or a
 ``dataset.json``: its ``config``), then the named flags (``--frames``, ``--fov``, ...), then
 ``--set key=value`` overrides. The dotted keys and their types are the config dataclasses'
-(:func:`stillbox_gen.dataclass_io.override`, the engine the trainer's config uses too). Bad
+(:func:`stillbox_gen.core.dataclass_io.override`, the engine the trainer's config uses too). Bad
 input is one line (:class:`UsageError` for the command line, :class:`ConfigError` for a
 value).
 """
@@ -15,8 +15,8 @@ import os
 from pathlib import Path
 
 from .boundary import UsageError
-from .config import GeneratorConfig
-from .dataclass_io import deep_merge, parse_value, read_json_object
+from .core.config import GeneratorConfig
+from .core.dataclass_io import deep_merge, parse_value, read_json_object
 
 
 def add_generate_flags(p: argparse.ArgumentParser) -> None:
@@ -91,7 +91,7 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
 
 def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
     """Preset, then --config file, then individual flags, then --set overrides."""
-    from .presets import FULL_SCENE_COUNTS, preset_config
+    from .core.presets import FULL_SCENE_COUNTS, preset_config
 
     cfg = preset_config(args.preset)
     if args.config is not None:

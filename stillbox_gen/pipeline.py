@@ -16,15 +16,15 @@ from pathlib import Path
 
 import numpy as np
 
-from . import index
-from .config import GeneratorConfig
-from .geometry import intrinsics_from_fov
-from .scene import Scene, sample_scene
-from .seeding import scene_rngs
-from .splits import SPLITS, SceneSplits
-from .textures import TextureBank
-from .trajectory import Motion, sample_motion
-from .writer import ShardWriter, shard_is_complete
+from .core.config import GeneratorConfig
+from .core.splits import SPLITS, SceneSplits
+from .dataset import index
+from .dataset.writer import ShardWriter, shard_is_complete
+from .world.geometry import intrinsics_from_fov
+from .world.scene import Scene, sample_scene
+from .world.seeding import scene_rngs
+from .world.textures import TextureBank
+from .world.trajectory import Motion, sample_motion
 
 
 @dataclass(frozen=True)
@@ -75,7 +75,7 @@ def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, ren
                   resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
     """Draw scene ``scene_index``, build its meshes once and render every frame at each of
     ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that order)."""
-    from .meshes import scene_meshes
+    from .world.meshes import scene_meshes
 
     spec = build_scene(cfg, scene_index, bank)
     meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it

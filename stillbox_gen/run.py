@@ -33,9 +33,11 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
-from . import index, ownership
 from .card import write_card
-from .config import GeneratorConfig
+from .core.config import GeneratorConfig
+from .core.progress import DEFAULT_INTERVAL, Progress
+from .dataset import index, ownership
+from .dataset.writer import STATE_DIR, atomic_write_text, existing_ancestor, output_dir_problem
 from .executors import MAX_SHARD_ATTEMPTS, ShardJob, TaskReport, default_workers, execute
 from .factories import make_bank
 from .pipeline import (
@@ -48,8 +50,6 @@ from .pipeline import (
     shard_scenes,
     shards_at,
 )
-from .progress import DEFAULT_INTERVAL, Progress
-from .writer import STATE_DIR, atomic_write_text, existing_ancestor, output_dir_problem
 
 __all__ = ["MAX_SHARD_ATTEMPTS", "RunError", "RunSummary", "finalize", "run_generation"]
 

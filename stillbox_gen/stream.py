@@ -2,14 +2,15 @@
 
 Scene ``i`` of a config is the scene ``stillbox-gen generate`` writes as scene ``i``, made by
 the same code (:func:`stillbox_gen.pipeline.render_frames`) and, with ``codec="disk"``
-(default), its RGB passed through the writer's encoder (:func:`stillbox_gen.writer.encode_image`)
-and decoded as :func:`stillbox_gen.decode.load_image` does, so a rendered frame equals the
+(default), its RGB passed through the writer's encoder
+(:func:`stillbox_gen.dataset.writer.encode_image`) and decoded as
+:func:`stillbox_gen.dataset.decode.load_image` does, so a rendered frame equals the
 on-disk frame bit for bit. Depth is the rendered float32 array itself, as the lossless files
 (``.npy``, ``.exr`` with ZIP or no compression) hold it; files written with
 ``exr_compression="pxr24"`` differ from it by < 1.5e-5 relative.
 
 :func:`render_scene` gives a :class:`RenderedSequence`, which has the reading interface of
-:class:`stillbox_gen.index.Sequence` (``load_image``, ``load_depth``, ``poses``,
+:class:`stillbox_gen.dataset.index.Sequence` (``load_image``, ``load_depth``, ``poses``,
 ``intrinsics``, ``relative_pose``, ``displacement``, ``length``, ...) with the frames in
 memory. The torch ``IterableDataset`` that renders scenes inside DataLoader workers is the
 trainer's (:class:`trainer.data.stream.SceneStream`): this package never imports torch.
@@ -29,11 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import index
-from .config import GeneratorConfig, OutputConfig
-from .index import SequenceQueries
+from .core.config import GeneratorConfig, OutputConfig
+from .dataset import index
+from .dataset.index import SequenceQueries
+from .dataset.writer import encode_image
 from .pipeline import render_frames
-from .writer import encode_image
 
 CODECS = ("disk", "raw")
 

@@ -8,7 +8,7 @@ smallest checkpoint the trainer loads) and ``frames`` (a folder of five 64 px ra
 frames, what ``infer --images`` reads).
 
 GL-free datasets in the on-disk format of DESIGN §3, written through
-:mod:`stillbox_gen.index`'s schema helpers (so the files are what the reader expects):
+:mod:`stillbox_gen.dataset.index`'s schema helpers (so the files are what the reader expects):
 
 - :func:`write_plane_root`: every scene looks at a fronto-parallel wall ``z = wall`` (world
   frame) through random-texture JPEG frames; constant velocity (optionally rotating), so each
@@ -41,15 +41,20 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from stillbox_gen import index
-from stillbox_gen.geometry import intrinsics_from_fov, make_transform, quat_from_matrix, so3_exp
-from stillbox_gen.index import (
+from stillbox_gen.dataset import index
+from stillbox_gen.dataset.index import (
     depth_name,
     image_name,
     scene_entry,
     shard_metadata,
     shard_name,
     split_list_text,
+)
+from stillbox_gen.world.geometry import (
+    intrinsics_from_fov,
+    make_transform,
+    quat_from_matrix,
+    so3_exp,
 )
 
 # ----------------------------------------------------------------------------- generated

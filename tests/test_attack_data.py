@@ -16,7 +16,7 @@ import pytest
 from fixtures import ESCAPES, make_bed, one_line, run, snapshot
 
 from stillbox_gen.cli import main as gen
-from stillbox_gen.index import DatasetError, open_resolution_root
+from stillbox_gen.dataset.index import DatasetError, open_resolution_root
 from trainer.cli import main as train
 
 
@@ -221,7 +221,7 @@ def test_export_hard_links_across_filesystems_and_stale_stages(tmp_path, capsys,
 
 
 def test_unexpected_errors_are_one_line_too(tmp_path, capsys, monkeypatch):
-    import stillbox_gen.verify as verify_module
+    import stillbox_gen.tools.verify as verify_module
     import trainer.infer as infer_module
 
     def boom(*a, **k):

@@ -10,7 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from stillbox_gen.progress import Progress, ProgressLines, bar, format_duration
+from stillbox_gen.core.progress import Progress, ProgressLines, bar, format_duration
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")

@@ -18,10 +18,10 @@ from hypothesis import strategies as st
 
 from stillbox_gen import FORMAT_VERSION
 from stillbox_gen.cli import main as gen
-from stillbox_gen.config import ConfigError, GeneratorConfig
-from stillbox_gen.index import DatasetError, open_resolution_root
-from stillbox_gen.presets import preset_config
-from stillbox_gen.verify import verify
+from stillbox_gen.core.config import ConfigError, GeneratorConfig
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.dataset.index import DatasetError, open_resolution_root
+from stillbox_gen.tools.verify import verify
 from trainer.config import ConfigError as TrainConfigError
 from trainer.config import RunConfig
 

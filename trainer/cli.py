@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from stillbox_gen.boundary import OneLineParser, UsageError, guarded
-from stillbox_gen.index import DatasetError
+from stillbox_gen.dataset.index import DatasetError
 
 from .checkpoint import CheckpointError, load_checkpoint
 from .config import ConfigError
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f"unknown command {argv[0]!r}: choose from {', '.join(COMMANDS)}")
         return cmd(argv[1:])
 
-    from stillbox_gen.config import ConfigError as GeneratorConfigError
+    from stillbox_gen.core.config import ConfigError as GeneratorConfigError
 
     return guarded(PROG, argv, body,
                    expected=(UsageError, ConfigError, DatasetError, CheckpointError, InferError,

@@ -4,7 +4,7 @@ A run's whole configuration is one :class:`RunConfig`, saved as ``RUN/config.jso
 every checkpoint (``fit --config RUN/config.json`` repeats a run). Each leaf dataclass field
 becomes one ``fit`` flag (``--field-name``, :mod:`trainer.fit_args`), so a method adds its own
 flags just by declaring an options dataclass (see :mod:`trainer.methods`). Field metadata may
-carry ``help`` and ``choices`` (:func:`stillbox_gen.dataclass_io.option`). Units are SI
+carry ``help`` and ``choices`` (:func:`stillbox_gen.core.dataclass_io.option`). Units are SI
 (metres, seconds, radians).
 
 ``options`` is always the chosen method's options dataclass: filled with its defaults when a
@@ -15,7 +15,7 @@ One validation pass, whatever the source (``RUN/config.json``, a checkpoint, fla
 :meth:`RunConfig.validate` checks every field's type (an ``int`` field holds an int, a
 ``float`` field a finite number, a ``bool`` a bool, never a bool taken as a number; tuples
 element-wise), then the ranges. JSON values are coerced strictly by the engine the generator
-uses too (:mod:`stillbox_gen.dataclass_io`: a section must be an object; ``"yes"`` is no
+uses too (:mod:`stillbox_gen.core.dataclass_io`: a section must be an object; ``"yes"`` is no
 boolean for an int field, ``2.5`` no int).
 """
 
@@ -26,8 +26,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from stillbox_gen.coerce import short
-from stillbox_gen.dataclass_io import check_types, from_dict, option, to_dict
+from stillbox_gen.core.coerce import short
+from stillbox_gen.core.dataclass_io import check_types, from_dict, option, to_dict
 
 from .errors import ConfigError
 from .methods import DEFAULT_METHOD, options_class

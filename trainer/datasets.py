@@ -35,8 +35,8 @@ into the reference camera, OpenCV axes).
 
 from __future__ import annotations
 
-from stillbox_gen.config import GeneratorConfig
-from stillbox_gen.presets import preset_config
+from stillbox_gen.core.config import GeneratorConfig
+from stillbox_gen.core.presets import preset_config
 from stillbox_gen.stream import RenderedSequence
 
 from .data.pairs import (

@@ -1,7 +1,7 @@
 """``stillbox-train fit``'s command line -> a validated :class:`trainer.config.RunConfig`.
 
 Flags are derived from the config dataclasses and from the chosen method's options class
-(:func:`stillbox_gen.dataclass_io.add_flags`: ``--field-name``; ``fit --method unsupervised
+(:func:`stillbox_gen.core.dataclass_io.add_flags`: ``--field-name``; ``fit --method unsupervised
 --help`` lists that method's flags). Where the settings start from, before the flags given:
 
 - ``--resume``: ``RUN/config.json`` (the run in ``--out`` continues);
@@ -21,7 +21,7 @@ import dataclasses
 from pathlib import Path
 
 from stillbox_gen.boundary import OneLineParser, UsageError
-from stillbox_gen.dataclass_io import add_flags, flag_values, read_json_object
+from stillbox_gen.core.dataclass_io import add_flags, flag_values, read_json_object
 
 from .checkpoint import load_checkpoint
 from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig

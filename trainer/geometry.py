@@ -136,7 +136,7 @@ def rotation_warp(
 def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
     """K ``(..., 3, 3)`` of images resized by ``(sx, sy)`` with pixel centres at integer
     coordinates: ``f' = s f``, ``c' = s (c + 0.5) - 0.5`` (same as
-    ``stillbox_gen.geometry.scale_intrinsics``)."""
+    ``stillbox_gen.world.geometry.scale_intrinsics``)."""
     K2 = K.clone()
     K2[..., 0, 0] = K[..., 0, 0] * sx
     K2[..., 1, 1] = K[..., 1, 1] * sy

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from stillbox_gen.progress import bar
+from stillbox_gen.core.progress import bar
 
 from .data.pairs import depthnet_input, hwc_to_chw
 from .data.sequences import SequenceSample
@@ -75,7 +75,7 @@ def check_inputs(images: str | Path, displacement: float, frame_shift: int | Non
     o = Path(out)
     if o.exists() and (not o.is_dir() or any(o.iterdir())):
         raise InferError(f"--out {o} exists and is not an empty directory")
-    from stillbox_gen.writer import output_dir_problem
+    from stillbox_gen.dataset.writer import output_dir_problem
 
     problem = output_dir_problem(o)  # a read-only filesystem included (access() says EROFS)
     if problem:

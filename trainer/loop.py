@@ -28,9 +28,9 @@ import torch
 import torch.distributed as dist
 import torch.nn as nn
 
-from stillbox_gen.index import DatasetError
-from stillbox_gen.progress import ProgressLines
-from stillbox_gen.safepath import remove_stale
+from stillbox_gen.core.progress import ProgressLines
+from stillbox_gen.core.safepath import remove_stale
+from stillbox_gen.dataset.index import DatasetError
 
 from .checkpoint import CheckpointError, load_checkpoint, load_models, save_checkpoint, unwrap
 from .config import RunConfig

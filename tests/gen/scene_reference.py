@@ -1,4 +1,4 @@
-"""Frozen reference: stillbox_gen/scene.py (scene sampling) as of commit 9dc385b, verbatim but
+"""Frozen reference: stillbox_gen/world/scene.py (scene sampling) as of commit 9dc385b, verbatim but
 for absolute imports; the oracle that tests/gen/test_scene_fast.py compares the refactored
 sampler against (same scenes, same random draws). Do not edit: it defines the output.
 """
@@ -10,9 +10,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from stillbox_gen.config import PRIMITIVE_KINDS, SceneConfig
-from stillbox_gen.geometry import make_transform, random_rotation
-from stillbox_gen.scene_model import (  # noqa: F401
+from stillbox_gen.core.config import PRIMITIVE_KINDS, SceneConfig
+from stillbox_gen.world.geometry import make_transform, random_rotation
+from stillbox_gen.world.scene_model import (  # noqa: F401
     PARAM_KEYS,
     WALL_FACES,
     Box,

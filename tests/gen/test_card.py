@@ -11,7 +11,7 @@ from fixtures import generate
 from test_resume import dataset_digest
 
 from stillbox_gen.cli import main
-from stillbox_gen.textures import bundled_licences
+from stillbox_gen.world.textures import bundled_licences
 
 ARGS = ["--preset", "tiny", "--scenes", "6", "--scenes-per-shard", "2", "--frames", "3",
         "--set", "output.split_fractions=0.34,0.33,0.33"]

@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stillbox_gen.config import TrajectoryConfig
-from stillbox_gen.geometry import (
+from stillbox_gen.core.config import TrajectoryConfig
+from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.world.geometry import (
     intrinsics_from_fov,
     invert_transform,
     matrix_from_quat,
@@ -26,8 +27,7 @@ from stillbox_gen.geometry import (
     so3_exp,
     so3_log,
 )
-from stillbox_gen.index import open_resolution_root
-from stillbox_gen.trajectory import Motion, sample_motion
+from stillbox_gen.world.trajectory import Motion, sample_motion
 
 
 def test_so3_exp_known_answer():

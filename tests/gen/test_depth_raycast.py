@@ -17,8 +17,8 @@ import pytest  # noqa: E402
 import trimesh  # noqa: E402
 from trimesh.ray.ray_pyembree import RayMeshIntersector  # noqa: E402
 
-from stillbox_gen.render import PyrenderRenderer  # noqa: E402
-from stillbox_gen.render_fake import pattern_textures, synthetic_meshes  # noqa: E402
+from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes  # noqa: E402
+from stillbox_gen.gl.renderer import PyrenderRenderer  # noqa: E402
 
 
 def _rodrigues(rotvec) -> np.ndarray:
@@ -102,12 +102,12 @@ def test_depth_matches_raycast_non_square(renderer, synthetic):
 
 def test_depth_matches_raycast_sampled_scene(renderer):
     """A real scene from the generator's own sampler and mesh builder."""
-    from stillbox_gen.config import SceneConfig, TrajectoryConfig
-    from stillbox_gen.meshes import scene_meshes
-    from stillbox_gen.scene import sample_scene
-    from stillbox_gen.seeding import scene_rngs
-    from stillbox_gen.textures import procedural_ids
-    from stillbox_gen.trajectory import sample_motion
+    from stillbox_gen.core.config import SceneConfig, TrajectoryConfig
+    from stillbox_gen.world.meshes import scene_meshes
+    from stillbox_gen.world.scene import sample_scene
+    from stillbox_gen.world.seeding import scene_rngs
+    from stillbox_gen.world.textures import procedural_ids
+    from stillbox_gen.world.trajectory import sample_motion
 
     rngs = scene_rngs(3, 5)
     motion = sample_motion(rngs.motion, TrajectoryConfig(rotation="fixed", angular_speed=1.0))
@@ -126,11 +126,11 @@ def test_depth_matches_raycast_sampled_scene(renderer):
 def test_sampled_scene_windings_agree_with_normals():
     """Back-face culling (the renderer's default) relies on MeshData faces being CCW seen from
     the front; check that contract on several sampled scenes of every primitive kind."""
-    from stillbox_gen.config import SceneConfig
-    from stillbox_gen.meshes import scene_meshes
-    from stillbox_gen.scene import sample_scene
-    from stillbox_gen.seeding import scene_rngs
-    from stillbox_gen.textures import procedural_ids
+    from stillbox_gen.core.config import SceneConfig
+    from stillbox_gen.world.meshes import scene_meshes
+    from stillbox_gen.world.scene import sample_scene
+    from stillbox_gen.world.seeding import scene_rngs
+    from stillbox_gen.world.textures import procedural_ids
 
     cfg = SceneConfig(primitive_kinds=("cube", "sphere", "cone", "torus", "cylinder"))
     for i in range(4):

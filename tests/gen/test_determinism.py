@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 from fixtures import generate
 
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
 
 # 6 scenes split by scene 3 / 2 / 1, then 2 per shard: train 2 shards, val 1, test 1.
 SMALL = ["--preset", "tiny", "--scenes", "6", "--frames", "3", "--scenes-per-shard", "2",

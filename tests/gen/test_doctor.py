@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import io
 
-from stillbox_gen import doctor, render
 from stillbox_gen.cli import main
+from stillbox_gen.gl import renderer as render
+from stillbox_gen.tools import doctor
 
 
 def test_doctor_renders_on_both_backends_here(capsys):
@@ -60,7 +61,7 @@ def test_a_render_failure_is_reported(monkeypatch):
 
 
 def test_doctor_checks_the_bundled_textures(monkeypatch, tmp_path):
-    from stillbox_gen import textures
+    from stillbox_gen.world import textures
 
     buf = io.StringIO()
     assert doctor.run_doctor(render=False, out=buf) == 0

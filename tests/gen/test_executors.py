@@ -134,8 +134,8 @@ def test_not_enough_space_is_refused_before_writing(tmp_path, monkeypatch, capsy
     )
     assert not out.exists()
     # the bound is exact for npy depth: 10 scenes x 6 frames x (4*64*64 + 128) bytes
+    from stillbox_gen.core.presets import preset_config
     from stillbox_gen.pipeline import all_shards
-    from stillbox_gen.presets import preset_config
     from stillbox_gen.run import min_bytes_needed
 
     cfg = preset_config("tiny").override({"num_scenes": 10})
@@ -143,7 +143,7 @@ def test_not_enough_space_is_refused_before_writing(tmp_path, monkeypatch, capsy
 
 
 def test_errors_are_reported_as_values_and_classified(tmp_path, monkeypatch):
-    from stillbox_gen.presets import preset_config
+    from stillbox_gen.core.presets import preset_config
 
     cfg = preset_config("tiny").override({"num_scenes": 2, "trajectory.num_frames": 2})
     job = executors.ShardJob(cfg.to_json(), str(tmp_path), "fake")

@@ -7,8 +7,8 @@ import pytest
 from fixtures import generate
 
 from stillbox_gen.cli import main
-from stillbox_gen.geometry import matrix_from_quat
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.world.geometry import matrix_from_quat
 
 
 def test_sfmlearner_layout_round_trip(tiny_dataset, tmp_path, capsys):
@@ -69,7 +69,7 @@ def test_bad_destinations_and_interrupted_export(tiny_dataset, tmp_path, capsys,
     assert sorted(p.name for p in busy.iterdir()) == ["x"] and not (tmp_path / "o").exists()
     assert not (tiny_dataset / "64" / "sfm").exists()
 
-    import stillbox_gen.export as ex
+    import stillbox_gen.tools.export as ex
 
     calls = []
 

@@ -12,8 +12,8 @@ import numpy as np
 from fixtures import generate
 
 from stillbox_gen.cli import main
-from stillbox_gen.export_wds import iter_samples
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.tools.export_wds import iter_samples
 
 
 def test_webdataset_shards_round_trip(tmp_path, capsys):

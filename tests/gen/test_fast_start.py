@@ -14,12 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stillbox_gen import gl_api, pipeline
-from stillbox_gen.geometry import intrinsics_from_fov
-from stillbox_gen.meshes import scene_meshes
-from stillbox_gen.presets import preset_config
-from stillbox_gen.render import _prepare_platform, make_renderer, select_backend
-from stillbox_gen.textures import TextureBank
+from stillbox_gen import pipeline
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.gl import api as gl_api
+from stillbox_gen.gl.renderer import _prepare_platform, make_renderer, select_backend
+from stillbox_gen.world.geometry import intrinsics_from_fov
+from stillbox_gen.world.meshes import scene_meshes
+from stillbox_gen.world.textures import TextureBank
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -108,14 +109,14 @@ def test_texture_cache_roundtrip_corruption_and_keys(tmp_path):
         np.testing.assert_array_equal(third.get(tid), plain.get(tid))
     assert all(f.stat().st_size == 256 * 256 * 3 + 4 for f in files)  # rewritten whole
     # a poisoned entry under the right key would be served: so the key must follow the source
-    from stillbox_gen.texture_cache import cache_key
+    from stillbox_gen.world.texture_cache import cache_key
 
     assert cache_key("user:a.png", 256, b"one") != cache_key("user:a.png", 256, b"two")
     assert cache_key("proc:cells:0", 256, None) != cache_key("proc:cells:0", 128, None)
 
 
 def test_cache_folder_is_shared_per_user_and_falls_back_to_the_dataset(tmp_path):
-    from stillbox_gen.texture_cache import cache_folder, user_cache_folder
+    from stillbox_gen.world.texture_cache import cache_folder, user_cache_folder
 
     state = tmp_path / "ds" / ".stillbox"
     assert user_cache_folder({"STILLBOX_CACHE": str(tmp_path / "c")}) == tmp_path / "c" / "textures"
@@ -183,8 +184,8 @@ def test_jpeg_encoders_deterministic_close_and_validated(monkeypatch):
 
     from PIL import Image
 
-    from stillbox_gen.config import ConfigError, GeneratorConfig, OutputConfig
-    from stillbox_gen.writer import encode_image, npy_bytes_header
+    from stillbox_gen.core.config import ConfigError, GeneratorConfig, OutputConfig
+    from stillbox_gen.dataset.writer import encode_image, npy_bytes_header
 
     rng = np.random.default_rng(0)
     rgb = (rng.random((64, 64, 3)) * 40 + np.linspace(0, 200, 64)[:, None, None]).astype(np.uint8)
@@ -218,7 +219,7 @@ def test_cached_mipmaps_render_the_same_bytes(tmp_path, monkeypatch):
     for cache in (None, tmp_path, tmp_path, tmp_path):  # none, cold, warm, after corruption
         r = make_renderer(cfg.render, bank.get, cache_dir=cache)
         r._context()
-        from stillbox_gen import render_gl  # the platform is set now
+        from stillbox_gen.gl import context as render_gl  # the platform is set now
 
         real = render_gl.gl.glGenerateMipmap
         calls = []

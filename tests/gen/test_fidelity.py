@@ -1,6 +1,6 @@
 """Still Box fidelity: the presets' scenes measure like the original Still Box (the bands of
-stillbox_gen.stats), apparent size does not give depth away, `stillbox-gen stats` works on ours
-and on the original layout, and format_version is read and checked."""
+stillbox_gen.tools.stats), apparent size does not give depth away, `stillbox-gen stats` works on
+ours and on the original layout, and format_version is read and checked."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import pytest
 from fixtures import generate
 
 from stillbox_gen.cli import main
-from stillbox_gen.index import Dataset, DatasetError, open_resolution_root
-from stillbox_gen.stats import STILLBOX_BANDS, check_bands, dataset_stats
+from stillbox_gen.dataset.index import Dataset, DatasetError, open_resolution_root
+from stillbox_gen.tools.stats import STILLBOX_BANDS, check_bands, dataset_stats
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from fixtures import generate
 
-from stillbox_gen.index import Dataset, DatasetError, open_resolution_root
+from stillbox_gen.dataset.index import Dataset, DatasetError, open_resolution_root
 
 # 5 scenes split by scene 3 / 1 / 1, 2 per shard: train 0000-0001, val 0002, test 0003
 FAKE = ["--preset", "tiny", "--scenes", "5", "--frames", "4", "--scenes-per-shard", "2",
@@ -84,7 +84,7 @@ def test_exr_depth_round_trip(tmp_path):
 def test_exr_compressions_are_what_they_say(tmp_path):
     """zip is lossless; pxr24 rounds to 15 mantissa bits (relative error < 2^-16);
     the reader reads each without being told; the choice is in the saved config."""
-    from stillbox_gen.exr import MAX_RELATIVE_ERROR, read_exr_depth, write_exr_depth
+    from stillbox_gen.dataset.exr import MAX_RELATIVE_ERROR, read_exr_depth, write_exr_depth
 
     rng = np.random.default_rng(0)
     depth = np.exp(rng.uniform(np.log(0.05), np.log(500.0), (48, 64))).astype(np.float32)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from stillbox_gen.geometry import make_transform, random_rotation
-from stillbox_gen.meshes import (
+from stillbox_gen.world.geometry import make_transform, random_rotation
+from stillbox_gen.world.meshes import (
     MeshData,
     box_meshes,
     merge_meshes,
@@ -201,7 +201,7 @@ def test_bad_parameters():
 
 
 def fake_scene(n: int = 25, seed: int = 0):
-    """Stand-in with the attributes scene_meshes reads (not stillbox_gen.scene)."""
+    """Stand-in with the attributes scene_meshes reads (not stillbox_gen.world.scene)."""
     rng = np.random.default_rng(seed)
     kinds = ["cube", "sphere", "cone", "torus", "cylinder"]
     prims = []

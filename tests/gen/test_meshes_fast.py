@@ -6,14 +6,14 @@ import meshes_reference as ref
 import numpy as np
 import pytest
 
-from stillbox_gen import meshes
-from stillbox_gen.config import PRIMITIVE_KINDS, GeneratorConfig
-from stillbox_gen.geometry import make_transform, random_rotation
-from stillbox_gen.lighting import direct_light
+from stillbox_gen.core.config import PRIMITIVE_KINDS, GeneratorConfig
+from stillbox_gen.core.presets import preset_config
 from stillbox_gen.pipeline import build_scene
-from stillbox_gen.presets import preset_config
-from stillbox_gen.scene import Light
-from stillbox_gen.textures import TextureBank
+from stillbox_gen.world import meshes
+from stillbox_gen.world.geometry import make_transform, random_rotation
+from stillbox_gen.world.lighting import direct_light
+from stillbox_gen.world.scene import Light
+from stillbox_gen.world.textures import TextureBank
 
 FIELDS = ("positions", "uv", "faces", "normals", "light")
 

@@ -8,8 +8,8 @@ import numpy as np
 from PIL import Image
 
 from stillbox_gen.cli import main
-from stillbox_gen.index import open_resolution_root
-from stillbox_gen.preview import PAD, colorize_depth, motion_caption, pick_sequences
+from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.tools.preview import PAD, colorize_depth, motion_caption, pick_sequences
 
 
 def test_contact_sheet_and_gifs(tiny_dataset, tmp_path, capsys):

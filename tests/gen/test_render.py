@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stillbox_gen import render
-from stillbox_gen.render import PyrenderRenderer, RendererUnavailable, select_backend
-from stillbox_gen.render_fake import FakeRenderer, SimpleMesh, pattern_textures, synthetic_meshes
+from stillbox_gen.gl import renderer as render
+from stillbox_gen.gl.fake import FakeRenderer, SimpleMesh, pattern_textures, synthetic_meshes
+from stillbox_gen.gl.renderer import PyrenderRenderer, RendererUnavailable, select_backend
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -135,8 +135,8 @@ def test_point_lands_on_its_pixel(flat):
 def test_flat_is_exact_texture_colour_and_lit_applies_world_fixed_light():
     """flat = the texture colour exactly; lit = colour x (ambient + (1 - ambient) x light),
     light = the mesh's per-vertex direct light (here 0.2 everywhere, then a ramp)."""
-    from stillbox_gen.meshes import MeshData
-    from stillbox_gen.scene_model import Light
+    from stillbox_gen.world.meshes import MeshData
+    from stillbox_gen.world.scene_model import Light
 
     q = fronto_quad(5.0, 4.0)
     const = MeshData(q.positions, q.uv, q.faces, q.normals, np.full(4, 0.2, np.float32))
@@ -156,7 +156,7 @@ def test_flat_is_exact_texture_colour_and_lit_applies_world_fixed_light():
         rgb_n, _ = r.render({"grey": q}, np.eye(4), K64, 64, 64)
     assert np.all(rgb_n[hit] == 128)
     # A light straight on the surface gives the full colour, one behind it the ambient floor.
-    from stillbox_gen.lighting import direct_light
+    from stillbox_gen.world.lighting import direct_light
 
     assert direct_light(q.normals, [Light([0, 0, -1.0], 1.0)]).tolist() == [1.0] * 4
     assert direct_light(q.normals, [Light([0, 0, 1.0], 1.0)]).tolist() == [0.0] * 4
@@ -165,10 +165,10 @@ def test_flat_is_exact_texture_colour_and_lit_applies_world_fixed_light():
 def test_lit_colour_of_a_surface_point_does_not_depend_on_the_view():
     """World-fixed Lambertian light: the same wall point has the same colour from two camera
     positions (a headlight would change it), so brightness constancy holds when lit."""
-    from stillbox_gen.geometry import make_transform, so3_exp
-    from stillbox_gen.lighting import direct_light
-    from stillbox_gen.meshes import MeshData
-    from stillbox_gen.scene_model import Light
+    from stillbox_gen.world.geometry import make_transform, so3_exp
+    from stillbox_gen.world.lighting import direct_light
+    from stillbox_gen.world.meshes import MeshData
+    from stillbox_gen.world.scene_model import Light
 
     q = fronto_quad(8.0, 20.0)
     light = direct_light(q.normals, [Light(np.array([0.3, -0.2, -1.0]) / np.linalg.norm(
@@ -288,8 +288,8 @@ def test_nothing_hit_is_zero(flat):
 OSMESA_SCRIPT = """
 import json, resource, sys
 import numpy as np
-from stillbox_gen.render import PyrenderRenderer
-from stillbox_gen.render_fake import pattern_textures, synthetic_meshes
+from stillbox_gen.gl.renderer import PyrenderRenderer
+from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes
 
 def rss_mb():
     with open("/proc/self/statm") as f:
@@ -357,7 +357,7 @@ def test_fake_renderer_is_deterministic_and_shaped():
 
 
 def test_render_module_imports_no_opengl():
-    code = ("import sys, stillbox_gen.render, stillbox_gen.render_fake; "
+    code = ("import sys, stillbox_gen.gl.renderer, stillbox_gen.gl.fake; "
             "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
             "('OpenGL', 'pyrender'))))")
     out = subprocess.run([sys.executable, "-c", "import json; " + code],

@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stillbox_gen.config import TrajectoryConfig
-from stillbox_gen.geometry import intrinsics_from_fov, invert_transform
-from stillbox_gen.render import PyrenderRenderer
-from stillbox_gen.render_fake import pattern_textures, synthetic_meshes
-from stillbox_gen.trajectory import sample_motion
+from stillbox_gen.core.config import TrajectoryConfig
+from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes
+from stillbox_gen.gl.renderer import PyrenderRenderer
+from stillbox_gen.world.geometry import intrinsics_from_fov, invert_transform
+from stillbox_gen.world.trajectory import sample_motion
 
 
 def bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,5 @@
-"""Scene stage (stillbox_gen.scene): determinism, schema round trip, constraints, distributions."""
+"""Scene stage (stillbox_gen.world.scene): determinism, schema round trip, constraints,
+distributions."""
 
 from __future__ import annotations
 
@@ -9,10 +10,15 @@ import math
 import numpy as np
 import pytest
 
-from stillbox_gen.config import PRIMITIVE_KINDS, GeneratorConfig
-from stillbox_gen.geometry import intrinsics_from_fov, invert_transform, make_transform, so3_exp
-from stillbox_gen.presets import preset_config
-from stillbox_gen.scene import (
+from stillbox_gen.core.config import PRIMITIVE_KINDS, GeneratorConfig
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.world.geometry import (
+    intrinsics_from_fov,
+    invert_transform,
+    make_transform,
+    so3_exp,
+)
+from stillbox_gen.world.scene import (
     HEIGHT_RATIO_RANGE,
     TORUS_RATIO_RANGE,
     Box,
@@ -23,8 +29,8 @@ from stillbox_gen.scene import (
     min_clearance,
     sample_scene,
 )
-from stillbox_gen.seeding import scene_rngs
-from stillbox_gen.trajectory import sample_motion
+from stillbox_gen.world.seeding import scene_rngs
+from stillbox_gen.world.trajectory import sample_motion
 
 PALETTE = ("proc:checker:0", "proc:noise:1", "photo:bricks", "user:a.jpg")
 CONFIGS = {"default": GeneratorConfig(), "tiny": preset_config("tiny")}

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import scene_reference as ref
 
-from stillbox_gen import scene as S
-from stillbox_gen.config import PRIMITIVE_KINDS
-from stillbox_gen.geometry import make_transform, quat_from_matrix, so3_exp
+from stillbox_gen.core.config import PRIMITIVE_KINDS
+from stillbox_gen.core.presets import preset_config
 from stillbox_gen.pipeline import build_scene
-from stillbox_gen.presets import preset_config
-from stillbox_gen.seeding import scene_rngs
-from stillbox_gen.textures import TextureBank
-from stillbox_gen.trajectory import sample_motion
+from stillbox_gen.world import scene as S
+from stillbox_gen.world.geometry import make_transform, quat_from_matrix, so3_exp
+from stillbox_gen.world.seeding import scene_rngs
+from stillbox_gen.world.textures import TextureBank
+from stillbox_gen.world.trajectory import sample_motion
 
 
 def cfg_of(preset: str, n: int, **over):

@@ -1,4 +1,4 @@
-"""Splits by scene (stillbox_gen.splits), then shards within each split (pipeline)."""
+"""Splits by scene (stillbox_gen.core.splits), then shards within each split (pipeline)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import pytest
 from fixtures import generate
 
 from stillbox_gen.cli import main
-from stillbox_gen.config import GeneratorConfig
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.core.config import GeneratorConfig
+from stillbox_gen.core.splits import SPLITS, SceneSplits
+from stillbox_gen.dataset.index import open_resolution_root
 from stillbox_gen.pipeline import all_shards, shard_scenes, split_shards
-from stillbox_gen.splits import SPLITS, SceneSplits
 
 FRACTIONS = [(0.9, 0.1, 0.0), (0.8, 0.1, 0.1), (1.0, 0.0, 0.0), (0.5, 0.0, 0.5),
              (0.7, 0.2, 0.1), (0.33, 0.33, 0.34), (0.999, 0.001, 0.0)]

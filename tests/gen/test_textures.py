@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from stillbox_gen.textures import (
+from stillbox_gen.world.textures import (
     PROC_KINDS,
     TextureBank,
     TextureError,
@@ -86,7 +86,8 @@ def test_procedural_deterministic_across_banks_and_processes():
     here = [digest(TextureBank.bundled().get(i)) for i in ids]
     assert here == [digest(TextureBank.bundled().get(i)) for i in ids]
     code = (
-        "import hashlib; from stillbox_gen.textures import TextureBank; b = TextureBank.bundled()\n"
+        "import hashlib; from stillbox_gen.world.textures import TextureBank\n"
+        "b = TextureBank.bundled()\n"
         f"for i in {ids!r}: print(hashlib.sha256(b.get(i).tobytes()).hexdigest())"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

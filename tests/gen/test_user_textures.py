@@ -6,7 +6,7 @@ import numpy as np
 from fixtures import generate
 from PIL import Image
 
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
 
 
 def test_user_photos_texture_every_surface(tmp_path):

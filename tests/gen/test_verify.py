@@ -100,7 +100,7 @@ def test_reprojection_catches_wrong_poses(tmp_path, capsys):
     0.3 m per frame: enough parallax at 64 px for the translation's sign to show."""
     from fixtures import generate
 
-    from stillbox_gen.verify import verify
+    from stillbox_gen.tools.verify import verify
 
     ds = generate(tmp_path / "ds", "--preset", "tiny", "--displacement", "0.3")
     capsys.readouterr()  # generate's summary line

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from stillbox_gen import geometry as npgeo
+from stillbox_gen.world import geometry as npgeo
 from trainer import geometry as G
 
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 from fixtures import write_box_root, write_footage_folder
 
-from stillbox_gen.geometry import scale_intrinsics
-from stillbox_gen.index import DatasetError
+from stillbox_gen.dataset.index import DatasetError
+from stillbox_gen.world.geometry import scale_intrinsics
 from trainer import geometry as G
 from trainer.data.pairs import images_to_float
 from trainer.data.sequences import FolderSequences, StillboxSequences, open_sequences
@@ -109,7 +109,7 @@ def test_missing_camera_file_is_a_dataset_error(fake_root, tmp_path):
 
 
 def test_from_sequences_equals_the_root_dataset(fake_root):
-    from stillbox_gen.index import open_resolution_root
+    from stillbox_gen.dataset.index import open_resolution_root
 
     a = StillboxSequences(fake_root, "train", 3, train=True, seed=2)
     b = StillboxSequences.from_sequences(open_resolution_root(fake_root).sequences("train"), 3,

@@ -134,7 +134,7 @@ class _Stub(torch.nn.Module):
 
 
 def test_predictor_scales_by_the_reference_translation(box_root):
-    from stillbox_gen.index import open_resolution_root
+    from stillbox_gen.dataset.index import open_resolution_root
     from trainer.data.streaming import sequence_windows
 
     vec = torch.tensor([[[0.3, 0.0, 0.4, 0.0, 0.0, 0.0], [0.0, 1.2, 0.0, 0.0, 0.1, 0.0]]])

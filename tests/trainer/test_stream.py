@@ -13,9 +13,9 @@ import torch
 from fixtures import generate
 from torch.utils.data import DataLoader
 
-from stillbox_gen.config import GeneratorConfig
-from stillbox_gen.index import Dataset
-from stillbox_gen.presets import preset_config
+from stillbox_gen.core.config import GeneratorConfig
+from stillbox_gen.core.presets import preset_config
+from stillbox_gen.dataset.index import Dataset
 from stillbox_gen.stream import worker_context
 from trainer.config import ConfigError, DataConfig, RunConfig, TrainConfig
 from trainer.data.pairs import TrainPairs

@@ -13,7 +13,7 @@ import pytest
 import torch
 from PIL import Image
 
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
 from trainer.checkpoint import save_checkpoint
 from trainer.cli import main as cli_main
 from trainer.config import ConfigError, RunConfig

@@ -146,7 +146,7 @@ def _val_abs_rel(ckpt, root) -> tuple[float, float]:
     the study's scoring (trainer.eval.transfer.score)."""
     import argparse
 
-    from stillbox_gen.index import open_resolution_root
+    from stillbox_gen.dataset.index import open_resolution_root
     from trainer.eval.transfer import score
 
     seqs = open_resolution_root(root).sequences(None)

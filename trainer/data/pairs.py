@@ -1,6 +1,6 @@
 """Frame-pair datasets over a resolution root, and THE numpy (H, W, C) <-> torch (C, H, W) edge.
 
-Reading goes through :mod:`stillbox_gen.index` (ours or the original Still Box). Samples are
+Reading goes through :mod:`stillbox_gen.dataset.index` (ours or the original Still Box). Samples are
 :class:`PairSample` named tuples of CPU tensors; the DataLoader's default collate stacks them
 into the same structure with a leading batch dimension (a :class:`PairBatch`).
 
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from stillbox_gen.index import DatasetError, Sequence, open_resolution_root
+from stillbox_gen.dataset.index import DatasetError, Sequence, open_resolution_root
 
 # Flip matrices acting on camera coordinates (x right, y down, z forward).
 _FLIP_X = np.diag([-1.0, 1.0, 1.0, 1.0])

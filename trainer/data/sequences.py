@@ -4,7 +4,7 @@ A sample is a window of ``N`` frames ``k, k+g, ..., k+(N-1)g`` of one scene (``g
 Two sources:
 
 - :class:`StillboxSequences`: a stillbox (or original Still Box) resolution root, read through
-  :mod:`stillbox_gen.index`; full ground-truth poses (and optionally depth).
+  :mod:`stillbox_gen.dataset.index`; full ground-truth poses (and optionally depth).
 - :class:`FolderSequences`: real footage in the SfMLearner layout::
 
       root/train.txt, root/val.txt        # scene folder names, one per line
@@ -15,7 +15,7 @@ Two sources:
       root/<scene>/poses.txt              # optional GT: 12 numbers per frame, the 3x4 T_world_cam
 
 Images are optionally resized to ``image_size = (H, W)``; K then follows the pixel-centre rule
-(:func:`stillbox_gen.geometry.scale_intrinsics`). Samples are :class:`SequenceSample` named
+(:func:`stillbox_gen.world.geometry.scale_intrinsics`). Samples are :class:`SequenceSample` named
 tuples, batched by torch's default collate and moved with :func:`trainer.data.pairs.batch_to`; the
 numpy -> torch layout change goes through :func:`trainer.data.pairs.hwc_to_chw` (the one place).
 """
@@ -30,9 +30,9 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from stillbox_gen import index
-from stillbox_gen.geometry import invert_transform, matrix_from_quat, scale_intrinsics
-from stillbox_gen.safepath import is_inside, resolve_inside
+from stillbox_gen.core.safepath import is_inside, resolve_inside
+from stillbox_gen.dataset import index
+from stillbox_gen.world.geometry import invert_transform, matrix_from_quat, scale_intrinsics
 
 from .pairs import hwc_to_chw
 
@@ -176,7 +176,7 @@ class StillboxSequences(_Windows):
                        train: bool = False, seed: int = 0, flips: bool = True,
                        with_depth: bool = False,
                        image_size: tuple[int, int] | None = None) -> StillboxSequences:
-        """The same windows over given :class:`stillbox_gen.index.Sequence` objects (e.g.
+        """The same windows over given :class:`stillbox_gen.dataset.index.Sequence` objects (e.g.
         streamed ones) instead of a resolution root."""
         self = cls.__new__(cls)
         _Windows.__init__(self, seq_length, gap, train, seed, flips, image_size)

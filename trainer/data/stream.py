@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 
-from stillbox_gen.config import GeneratorConfig
+from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.stream import CODECS, RenderedSequence, render_scene, worker_context
 
 
@@ -121,7 +121,7 @@ class SceneStream(IterableDataset):
     def _ensure_renderer(self):
         if self._renderer is None or self._pid != os.getpid():  # new process: own renderer
             from stillbox_gen.factories import make_bank, make_renderer
-            from stillbox_gen.texture_cache import cache_folder
+            from stillbox_gen.world.texture_cache import cache_folder
 
             # the user's shared texel / mipmap cache: a DataLoader worker starts warm
             self._bank = make_bank(self.cfg, cache_dir=cache_folder(None))

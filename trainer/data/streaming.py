@@ -2,9 +2,9 @@
 ``--data stream:CONFIG.json`` -> torch datasets for any method (its ``stream_datasets`` hook
 builds them with :func:`open_stream` and a chunk transform of this module).
 
-The spec names a generator preset (:mod:`stillbox_gen.presets`) and optional overrides:
+The spec names a generator preset (:mod:`stillbox_gen.core.presets`) and optional overrides:
 
-- generator keys: any dotted :class:`stillbox_gen.config.GeneratorConfig` field
+- generator keys: any dotted :class:`stillbox_gen.core.config.GeneratorConfig` field
   (``trajectory.num_frames=10``, ``trajectory.angular_speed_range=[0,0.3]``) and ``seed``;
 - stream keys (:class:`StreamSpec`): ``resolution`` (px, default the preset's first),
   ``val_scenes`` (validation set size, default 8), ``chunk_scenes`` (scenes mixed in one
@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 from torch.utils.data import IterableDataset
 
-from stillbox_gen.config import GeneratorConfig
-from stillbox_gen.dataclass_io import deep_merge, parse_value
-from stillbox_gen.presets import preset_config
+from stillbox_gen.core.config import GeneratorConfig
+from stillbox_gen.core.dataclass_io import deep_merge, parse_value
+from stillbox_gen.core.presets import preset_config
 from stillbox_gen.stream import worker_context
 
 from ..errors import ConfigError

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from stillbox_gen.boundary import OneLineParser
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
 
 from ..device import resolve_device
 from ..errors import ConfigError

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from stillbox_gen.progress import bar
+from stillbox_gen.core.progress import bar
 
 from ..checkpoint import config_from_checkpoint, load_checkpoint
 from ..data.pairs import EvalPairs, batch_to, eval_loader, load_sequences, pair_input

@@ -4,7 +4,7 @@ How fast does depth from motion degrade as the camera turns faster, and how much
 stabilisation recover? For each rotation speed level ``w`` (rad/s) one test set is generated
 with ``--rotation fixed --angular-speed w`` and the SAME seed: scene ``i`` has the same box,
 objects, textures and translation at every level (the motion stream draws the translation
-first, :func:`stillbox_gen.trajectory.sample_motion`); only the angular speed differs (fixed
+first, :func:`stillbox_gen.world.trajectory.sample_motion`); only the angular speed differs (fixed
 magnitude, random axis). Sets live in ``OUT/levels/w<level>/`` and are reused when the config
 matches (:func:`stillbox_gen.run.run_generation` resumes, skips, refuses a mismatch).
 
@@ -48,9 +48,9 @@ from typing import Any
 import torch
 
 from stillbox_gen.boundary import OneLineParser
-from stillbox_gen.config import ConfigError as GenConfigError
-from stillbox_gen.config import GeneratorConfig
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.core.config import ConfigError as GenConfigError
+from stillbox_gen.core.config import GeneratorConfig
+from stillbox_gen.dataset.index import open_resolution_root
 
 from ..device import resolve_device
 from ..errors import ConfigError
@@ -146,7 +146,7 @@ def study_set_config(a: argparse.Namespace, seed: int, scenes: int,
     of seed ``seed`` at ``a.resolution`` px (``a.frames`` frames when set), split
     ``split``, and the dotted overrides ``extra``; an invalid one is a ConfigError naming
     ``study``. Used by the rotation study and ``study compare``."""
-    from stillbox_gen.presets import preset_config
+    from stillbox_gen.core.presets import preset_config
 
     over: dict[str, Any] = {
         "seed": seed, "num_scenes": scenes, "scene_counts": (),

@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from stillbox_gen.boundary import OneLineParser
-from stillbox_gen.index import open_resolution_root
+from stillbox_gen.dataset.index import open_resolution_root
 
 from ..errors import ConfigError
 from .transfer_data import (

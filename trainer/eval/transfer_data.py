@@ -14,8 +14,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from stillbox_gen.config import ConfigError as GenConfigError
-from stillbox_gen.config import GeneratorConfig
+from stillbox_gen.core.config import ConfigError as GenConfigError
+from stillbox_gen.core.config import GeneratorConfig
 
 from ..errors import ConfigError
 
@@ -23,7 +23,7 @@ from ..errors import ConfigError
 
 
 def _generator(preset: str, over: dict[str, Any]) -> GeneratorConfig:
-    from stillbox_gen.presets import preset_config
+    from stillbox_gen.core.presets import preset_config
 
     try:
         return preset_config(preset).override(over).validate()
@@ -57,7 +57,7 @@ def write_target_textures(folder: Path, count: int = 10, first_seed: int = 1000)
     patterns the bundled bank (photos + seeds 0, 1) never shows. Reused when complete."""
     from PIL import Image
 
-    from stillbox_gen.textures import PROC_KINDS, procedural_texture
+    from stillbox_gen.world.textures import PROC_KINDS, procedural_texture
 
     names = [(PROC_KINDS[i % len(PROC_KINDS)], first_seed + i // len(PROC_KINDS))
              for i in range(count)]
@@ -86,7 +86,7 @@ def make_footage(dataset: Path, dst: Path, res: int) -> Path:
     """Export the train/val scenes of ``dataset`` as footage: frames, ``cam.txt``,
     ``orientation.txt``; depth (``.npy``), ``poses.txt`` and the test scenes withheld (what a
     user's video with an IMU gives). Staged and renamed: never half-written; reused."""
-    from stillbox_gen.export import export_sfmlearner
+    from stillbox_gen.tools.export import export_sfmlearner
 
     if (dst / "train.txt").is_file():
         return dst

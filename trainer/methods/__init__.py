@@ -13,7 +13,7 @@ A method is an object with::
     name: str                      # registry key, saved in configs and checkpoints
     options_class: type            # frozen dataclass of the method's own settings; every field
                                    # becomes a `fit` flag (--field-name), with metadata "help"
-                                   # and "choices" (stillbox_gen.dataclass_io.option). Optional
+                                   # and "choices" (stillbox_gen.core.dataclass_io.option). Optional
                                    # `validate()`; optional LEGACY_VALUES (trainer.config).
     best_metric: str               # validation key, lower is better, decides RUN/best.pt
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
-from stillbox_gen.dataclass_io import option
+from stillbox_gen.core.dataclass_io import option
 
 from .. import geometry as G
 from ..checkpoint import load_models

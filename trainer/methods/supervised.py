@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from stillbox_gen.dataclass_io import option
+from stillbox_gen.core.dataclass_io import option
 
 from ..checkpoint import load_models
 from ..config import ConfigError, RunConfig

@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from stillbox_gen.dataclass_io import option
+from stillbox_gen.core.dataclass_io import option
 
 from .. import geometry as G
 from ..checkpoint import load_models

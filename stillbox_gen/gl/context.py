@@ -1,6 +1,6 @@
-"""GL side of :mod:`stillbox_gen.render` — import only after ``PYOPENGL_PLATFORM`` is set.
+"""GL side of :mod:`stillbox_gen.gl.renderer` — import only after ``PYOPENGL_PLATFORM`` is set.
 
-It imports nothing from :mod:`stillbox_gen.render` (which imports it lazily): the camera math
+It imports nothing from :mod:`stillbox_gen.gl.renderer` (which imports it lazily): the camera math
 (OpenCV -> OpenGL axes, pyrender's projection) stays there, and a frame arrives here as two
 matrices, ``T_cam_world`` and ``clip_from_cam``.
 
@@ -46,10 +46,10 @@ if not hasattr(np, "infty"):  # numpy >= 2: pyrender.mesh uses np.infty
 
 assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_PLATFORM first"
 
-from . import gl_api as A  # noqa: E402
-from .gl_api import GLFunctions  # noqa: E402
-from .gl_objects import compile_program, upload_mesh, upload_texture  # noqa: E402
-from .gl_platform import ContextError, create_context  # noqa: E402,F401 - re-exported
+from . import api as A  # noqa: E402
+from .api import GLFunctions  # noqa: E402
+from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
+from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
 
@@ -86,7 +86,7 @@ layout(location = 1) out float zdepth;
 void main() {
     vec4 c = texture(tex, v_uv);
 #ifdef LIT
-    // Lambertian, lights fixed in the world (stillbox_gen.lighting): view-independent.
+    // Lambertian, lights fixed in the world (stillbox_gen.world.lighting): view-independent.
     c.rgb *= ambient + (1.0 - ambient) * v_light;
 #endif
     color = vec4(c.rgb, 1.0);

@@ -38,11 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.progress import bar
+from ..core.safepath import ensure_inside, remove_stale
+from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence
 from .export import ExportError, check_destination
-from .index import SPLITS, DatasetError, ResolutionRoot, Sequence
 from .preview import pick_root
-from .progress import bar
-from .safepath import ensure_inside, remove_stale
 
 INDEX_FILE = "index.json"
 

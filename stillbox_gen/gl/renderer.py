@@ -1,9 +1,9 @@
 """The OpenGL edge: render RGB + planar z-depth of a scene's meshes from OpenCV camera poses.
 
-This is the only module (with its private helper :mod:`stillbox_gen.render_gl`) that touches
+This is the only module (with its private helper :mod:`stillbox_gen.gl.context`) that touches
 pyrender/OpenGL, and it imports neither at module import time: ``PYOPENGL_PLATFORM`` must be
 set before the first OpenGL import, and the pipeline must be able to import this module
-cheaply (and run with :class:`stillbox_gen.render_fake.FakeRenderer`, no GL at all).
+cheaply (and run with :class:`stillbox_gen.gl.fake.FakeRenderer`, no GL at all).
 
 Conventions (docs/conventions.md): camera frame = OpenCV (x right, y down, z forward);
 ``T_world_cam`` maps camera to world coordinates; integer pixel coordinates are pixel centres;
@@ -29,7 +29,7 @@ import numpy as np
 
 # Library names probed for each backend (module-level names here so tests can simulate a
 # missing one; defined in gl_api, the lowest layer, from which the GL side loads them).
-from .gl_api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
+from .api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
 
 BACKENDS = ("auto", "egl", "osmesa")
 SHADINGS = ("flat", "lit")
@@ -47,9 +47,9 @@ class RendererUnavailable(RuntimeError):
 
 class Renderer(Protocol):
     """What the pipeline needs from a renderer (implemented by :class:`PyrenderRenderer` and
-    :class:`stillbox_gen.render_fake.FakeRenderer`).
+    :class:`stillbox_gen.gl.fake.FakeRenderer`).
 
-    ``meshes`` maps texture id -> mesh (``stillbox_gen.meshes.MeshData`` fields: positions
+    ``meshes`` maps texture id -> mesh (``stillbox_gen.world.meshes.MeshData`` fields: positions
     ``(V, 3) float32`` world metres, uv ``(V, 2) float32``, faces ``(F, 3) uint32``, normals
     ``(V, 3) float32``, optional light ``(V,) float32``). Pass the SAME dict object for every
     frame/resolution of a scene: implementations cache GPU state on its identity.
@@ -260,8 +260,8 @@ class PyrenderRenderer:
     each id is uploaded once per process (LRU of ``max_textures``, never evicting the current
     scene's). shading: ``"flat"`` (unlit texture colour) or ``"lit"`` (texture colour times
     ``ambient + (1 - ambient) * light``, ``light`` = the mesh's per-vertex direct light from
-    world-fixed lights, :mod:`stillbox_gen.lighting`; view-independent, so brightness constancy
-    holds in both modes). z_near / z_far: clip planes, metres.
+    world-fixed lights, :mod:`stillbox_gen.world.lighting`; view-independent, so brightness
+    constancy holds in both modes). z_near / z_far: clip planes, metres.
     device_index: EGL device (GPU) to use; None = env ``EGL_DEVICE_ID`` or 0.
     cache_dir: folder for the driver's mipmap chains (:mod:`texture_cache`; the bank's cache
     folder, ``texture_cache.cache_folder``), None = generate mipmaps in every process.
@@ -303,7 +303,7 @@ class PyrenderRenderer:
         self.cull_back_faces = bool(cull_back_faces)
         self.mip_cache = None  # texture_cache.TextureCache of the driver's mipmap chains
         if cache_dir is not None:
-            from .texture_cache import TextureCache
+            from ..world.texture_cache import TextureCache
 
             self.mip_cache = TextureCache(cache_dir)
         self._gl = None
@@ -312,7 +312,7 @@ class PyrenderRenderer:
     def _context(self):
         if self._gl is None:
             _prepare_platform(self.backend, self.device_index)
-            from . import render_gl
+            from . import context as render_gl
 
             try:
                 self._gl = render_gl.GLContext(self)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import EXR_COMPRESSIONS  # noqa: E402  (one list: config validates it)
+from ..core.config import EXR_COMPRESSIONS  # noqa: E402  (one list: config validates it)
 
 #: worst relative error of each compression on positive depth (pxr24: 15 stored mantissa bits)
 MAX_RELATIVE_ERROR = {"zip": 0.0, "pxr24": 2.0**-16}

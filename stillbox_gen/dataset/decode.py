@@ -1,7 +1,7 @@
 """Decoders of a dataset's frame files: RGB images and depth maps (``.npy`` / ``.exr``).
 
 Every failure is a one-line :class:`DatasetError` naming the file (a dataset is untrusted
-input); expected sizes are checked before decoding. Used by :mod:`stillbox_gen.index` (whose
+input); expected sizes are checked before decoding. Used by :mod:`stillbox_gen.dataset.index` (whose
 sequences read through them) and the tools that read files by name (:mod:`reproject`).
 """
 
@@ -28,7 +28,7 @@ def load_image(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
     """``(H, W, 3) uint8`` RGB of an image file; ``size`` = the expected ``(W, H)``, checked
     before decoding (a decompression bomb is refused from its header). DatasetError naming
     the file when it cannot be read."""
-    from PIL import Image  # local: keeps `import stillbox_gen.index` light
+    from PIL import Image  # local: keeps `import stillbox_gen.dataset.index` light
 
     try:
         with Image.open(path) as im:

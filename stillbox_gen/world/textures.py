@@ -44,12 +44,12 @@ if TYPE_CHECKING:
 PHOTO_EXTENSIONS = (".jpg", ".jpeg", ".png")
 DEFAULT_NUM_PROCEDURAL = 10  # two of each kind next to the 11 bundled photos
 #: the bundled photos: package data, so an installed wheel has them (a Traversable, a Path here)
-BUNDLED_DIR: Traversable = resources.files(__package__) / "photos"
+BUNDLED_DIR: Traversable = resources.files("stillbox_gen") / "photos"
 LICENCES_FILE = "licences.json"
 
 
 # ----------------------------------------------------------------------------- procedural
-# (stillbox_gen/procedural.py; names re-exported here, where callers have always found them)
+# (stillbox_gen/world/procedural.py; names re-exported here, where callers have always found them)
 
 # ----------------------------------------------------------------------------- photos
 

@@ -26,7 +26,7 @@ import re
 import shutil
 from pathlib import Path
 
-from .card import CARD_FILE
+from ..card import CARD_FILE
 from .index import DATASET_FILE, METADATA_FILE, SPLITS
 from .writer import STATE_DIR
 

@@ -60,7 +60,7 @@ def _version_tuple(v: str) -> tuple[int, ...]:
 
 def egl_device_count() -> int | None:
     """Number of EGL devices (``eglQueryDevicesEXT``), None when it cannot be asked."""
-    from . import render
+    from ..gl import renderer as render
 
     egl = render._load_any(render.EGL_LIBS)
     if egl is None:
@@ -80,7 +80,7 @@ def render_probe(backend: str, device: int | None = None, timeout: float = 180) 
     """Render the test scene in a fresh interpreter; ``{"ok", "renderer", "ms", "error"}``."""
     env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
     env["STILLBOX_GL"] = backend
-    cmd = [sys.executable, "-m", "stillbox_gen.doctor", "--probe", backend]
+    cmd = [sys.executable, "-m", "stillbox_gen.tools.doctor", "--probe", backend]
     if device is not None:
         cmd += ["--device", str(device)]
     try:
@@ -100,9 +100,9 @@ def _probe_main(backend: str, device: int | None) -> None:
 
     result: dict = {"ok": False}
     try:
-        from .geometry import intrinsics_from_fov, make_transform
-        from .render import PyrenderRenderer
-        from .render_fake import synthetic_meshes
+        from ..gl.fake import synthetic_meshes
+        from ..gl.renderer import PyrenderRenderer
+        from ..world.geometry import intrinsics_from_fov, make_transform
 
         meshes = synthetic_meshes(np.random.default_rng(0))
         tex = {}
@@ -145,7 +145,7 @@ def _probe_main(backend: str, device: int | None) -> None:
 
 def texture_finding() -> Finding:
     """Do the bundled photos load (the first ``generate`` needs them)? Each is decoded."""
-    from .textures import BUNDLED_DIR, TextureBank, TextureError, bundled_licences
+    from ..world.textures import BUNDLED_DIR, TextureBank, TextureError, bundled_licences
 
     try:
         bank = TextureBank.bundled(size=16)
@@ -164,7 +164,7 @@ def texture_finding() -> Finding:
 
 def diagnose(render: bool = True, all_devices: bool = False) -> tuple[list[Finding], list[str]]:
     """Run every check: (findings, the backends that rendered)."""
-    from . import render as R
+    from ..gl import renderer as R
 
     found: list[Finding] = [texture_finding()]
     vers = package_versions()
@@ -216,7 +216,7 @@ def diagnose(render: bool = True, all_devices: bool = False) -> tuple[list[Findi
 
 
 def _render_finding(found, working, backend, dev, n_devices, render: bool) -> None:
-    from . import render as R
+    from ..gl import renderer as R
 
     label = "EGL" if backend == "egl" else "OSMesa"
     where = "library"
@@ -271,7 +271,7 @@ def run_doctor(render: bool = True, all_devices: bool = False, out=None) -> int:
     return 1
 
 
-if __name__ == "__main__":  # the probe subprocess: python -m stillbox_gen.doctor --probe egl
+if __name__ == "__main__":  # the probe subprocess: python -m stillbox_gen.tools.doctor --probe egl
     import argparse
 
     ap = argparse.ArgumentParser()

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .index import SPLITS, Dataset, ResolutionRoot, Sequence, open_resolution_root
-from .safepath import resolve_inside
+from ..core.safepath import resolve_inside
+from ..dataset.index import SPLITS, Dataset, ResolutionRoot, Sequence, open_resolution_root
 
 CMAP = "magma"
 PAD = 6
@@ -170,7 +170,7 @@ def preview(path: str | Path, out: str | Path | None = None, *, resolution: int 
     root = pick_root(path, resolution)
     chosen = pick_sequences(root, scenes)
     if not chosen:
-        from .index import DatasetError
+        from ..dataset.index import DatasetError
 
         raise DatasetError(f"{root.path} lists no shards")
     out = Path(out) if out is not None else path / "preview"

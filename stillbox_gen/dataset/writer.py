@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.config import OutputConfig
 from . import index
-from .config import OutputConfig
 
 STATE_DIR = ".stillbox"  # run state: config.json, partial/ staging; never a resolution root
 

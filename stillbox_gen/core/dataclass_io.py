@@ -1,11 +1,11 @@
 """Frozen config dataclasses <-> JSON-like dicts and command-line flags: the one engine behind
-both configs (:mod:`stillbox_gen.config`, :mod:`trainer.config`) and both command lines.
+both configs (:mod:`stillbox_gen.core.config`, :mod:`trainer.config`) and both command lines.
 stdlib only.
 
 - :func:`option`: a field with ``help`` (and optional ``choices``) metadata, which flags and
   :func:`from_dict` use;
 - :func:`from_dict` / :func:`to_dict`: nested dataclass fields (by annotation) recursively;
-  values coerced strictly by :func:`stillbox_gen.coerce.coerce`;
+  values coerced strictly by :func:`stillbox_gen.core.coerce.coerce`;
 - :func:`override`: a copy with dotted keys applied (``{"render.z_far": 600}``);
   :func:`deep_merge` lays a partial config dict over a whole one, :func:`parse_value` reads
   the value of a ``key=value`` item (``--set``, ``stream:`` specs), :func:`read_json_object`

@@ -7,8 +7,9 @@ the only angle in degrees is ``hfov_deg``, which says so in its name.
 Validation raises :class:`ConfigError` with a one-line message naming the bad field and value;
 the CLI turns it into exit code 2. Two layers, both run before anything is written:
 
-- types (:func:`stillbox_gen.dataclass_io.from_dict` -> :func:`stillbox_gen.coerce.coerce`,
-  the engine the trainer's config uses too, for every field, whatever the source: preset,
+- types (:func:`stillbox_gen.core.dataclass_io.from_dict` ->
+  :func:`stillbox_gen.core.coerce.coerce`, the engine the trainer's config uses too, for every
+  field, whatever the source: preset,
   ``--config`` file, ``--set``, flags, ``stream:`` specs): an ``int`` field
   takes an integer, a ``float`` field a finite number (``Infinity`` / ``NaN`` refused), a
   ``str`` field a string, a tuple a list of those; a boolean is never a number; sections must
@@ -35,7 +36,7 @@ IMAGE_FORMATS = ("jpg", "png")
 JPEG_SUBSAMPLING = ("4:2:0", "4:4:4")
 JPEG_ENCODERS = ("pillow", "simplejpeg")
 DEPTH_FORMATS = ("npy", "exr")
-EXR_COMPRESSIONS = ("zip", "pxr24")  # see stillbox_gen/exr.py
+EXR_COMPRESSIONS = ("zip", "pxr24")  # see stillbox_gen/dataset/exr.py
 SHADING_MODES = ("flat", "lit")
 RENDER_BACKENDS = ("auto", "egl", "osmesa")
 
@@ -335,7 +336,7 @@ def _validate(c: GeneratorConfig) -> None:
         fr,
         "need three fractions >= 0 summing to 1, train > 0",
     )
-    # Splits are made by scene (stillbox_gen.splits): a positive fraction must get a scene at
+    # Splits are made by scene (stillbox_gen.core.splits): a positive fraction must get a scene at
     # every resolution, else the original loaders would silently validate on nothing.
     splits = SceneSplits(fr)
     for res, n in zip(r.resolutions, c.scene_counts or (c.num_scenes,) * len(r.resolutions),

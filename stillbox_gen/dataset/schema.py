@@ -10,7 +10,7 @@ Checked, per shard ``metadata.json`` (DESIGN §3):
   the resolution to the first image's); ``scenes`` a list;
 - per scene: an object; ``imgs`` a non-empty list of file names, ``depth`` as many names
   ending in ``.npy`` / ``.exr``, every name relative and inside the shard
-  (:func:`stillbox_gen.safepath.check_name`); ``speed`` 3 finite numbers (m/s);
+  (:func:`stillbox_gen.core.safepath.check_name`); ``speed`` 3 finite numbers (m/s);
   ``time_step`` a finite number > 0 (s); ``length`` (optional) an integer; ``orientation``
   (optional) ``[]`` or one ``[w, x, y, z]`` of finite numbers per frame; ``angular_velocity``
   (optional) 3 finite numbers; ``poses`` (optional) ``(N, 4, 4)`` finite; ``intrinsics``
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .safepath import check_name
+from ..core.safepath import check_name
 
 DEPTH_SUFFIXES = (".npy", ".exr")
 COUNT_KEYS = ("scenes", "shards", "frames")  # what verify compares; other count keys are free

@@ -61,7 +61,7 @@ class MeshData:
     faces: ``(F, 3) uint32`` vertex indices, counter-clockwise seen from outside (front face).
     normals: ``(V, 3) float32`` unit, outward (box walls: pointing into the box).
     light: ``(V,) float32`` direct light in [0, 1] from the scene's world-fixed lights
-        (:mod:`stillbox_gen.lighting`), or None = unlit (1 everywhere).
+        (:mod:`stillbox_gen.world.lighting`), or None = unlit (1 everywhere).
 
     Arrays may be read-only views of shared caches (e.g. a sphere's UVs): copy to modify.
     """

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import schema
-from .index import DATASET_FILE, METADATA_FILE, SPLITS, DatasetError, check_format
+from ..core.safepath import check_name, is_inside
+from ..dataset import schema
+from ..dataset.index import DATASET_FILE, METADATA_FILE, SPLITS, DatasetError, check_format
 from .reproject import reprojection
-from .safepath import check_name, is_inside
 
 #: the stored pose's warp error may exceed the best wrong alternative's by this factor at most
 #: (tiny preset, 64 px: correct poses 0.3-0.98 of the best alternative, corrupted ones >= 1.5;
@@ -121,7 +121,7 @@ def verify(path: str | Path, *, reproject: int = 0, workers: int = 1) -> VerifyR
 
 def _map(fn, jobs, workers: int):
     """``[fn(*job)]`` in order, with a progress bar (on a terminal) over the shards."""
-    from .progress import bar
+    from ..core.progress import bar
 
     if workers <= 1 or len(jobs) < 4:
         return [fn(*j) for j in bar(jobs, desc="verify", unit="shard")]
@@ -337,7 +337,7 @@ def _check_depth(p: Path, W: int, H: int, problems: list[str]) -> bool:
         if p.suffix == ".npy":
             z = np.load(p, allow_pickle=False)
         else:
-            from .exr import read_exr_depth
+            from ..dataset.exr import read_exr_depth
 
             z = read_exr_depth(p)
     except Exception as e:  # noqa: BLE001

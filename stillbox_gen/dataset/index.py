@@ -11,7 +11,7 @@ stdlib + numpy only (no GL, no torch): the trainer imports it too. Layout (DESIG
 Writers build every file's content here: :func:`scene_entry` and :func:`shard_metadata`
 (``metadata.json``), :func:`split_list_text`, :func:`dataset_info` (``dataset.json``); the
 reader (:class:`Dataset`, :func:`open_resolution_root`) reads them back. Frame files are
-decoded by :mod:`stillbox_gen.decode` (:func:`load_image`, :func:`load_depth`).
+decoded by :mod:`stillbox_gen.dataset.decode` (:func:`load_image`, :func:`load_depth`).
 
 The reader also opens the ORIGINAL Still Box (same layout, fewer keys): missing poses are
 rebuilt from ``speed``, ``time_step`` and ``orientation``; missing K from ``args.fov``.
@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from ..core.safepath import check_name, ensure_inside
+from ..world.geometry import intrinsics_from_fov, invert_transform, make_transform, matrix_from_quat
 from . import schema
 from .decode import DatasetError, first_line, load_depth, load_image
-from .geometry import intrinsics_from_fov, invert_transform, make_transform, matrix_from_quat
-from .safepath import check_name, ensure_inside
 
 METADATA_FILE = "metadata.json"
 DATASET_FILE = "dataset.json"
@@ -132,7 +132,7 @@ def dataset_info(*, config: dict, counts: dict[str, dict], splits: dict[str, dic
     ``counts`` (``scenes``, ``shards``, ``frames``, ``split_scenes``) and the shard names of
     each split, and the run facts ``created`` (ISO 8601 UTC) and ``last_run`` (``frames``,
     ``seconds``; None) - the only non-deterministic content of a dataset."""
-    from . import FORMAT_VERSION, __version__
+    from .. import FORMAT_VERSION, __version__
 
     return {
         "format": "stillbox",
@@ -343,7 +343,7 @@ def open_resolution_root(path: str | Path) -> ResolutionRoot:
 def check_format(info: Any, path: Path) -> int:
     """The ``format_version`` of a ``dataset.json`` we can read, else DatasetError (one line:
     a newer version asks for a newer stillbox)."""
-    from . import FORMAT_VERSION, READABLE_FORMAT_VERSIONS
+    from .. import FORMAT_VERSION, READABLE_FORMAT_VERSIONS
 
     version = info.get("format_version") if isinstance(info, dict) else None
     if not isinstance(info, dict) or info.get("format") != "stillbox":

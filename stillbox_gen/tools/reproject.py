@@ -43,9 +43,9 @@ def reprojection(d: Path, e: dict, W: int, H: int, fov: float
     alternatives that move the warp by >= MIN_ALTERNATIVE_SHIFT_PX on average are compared.
     Returns (stored error, best alternative's error, its name, (i, j)), None if too few pixels
     or no alternative is distinguishable."""
-    from .decode import load_depth, load_image
-    from .geometry import intrinsics_from_fov, invert_transform
-    from .index import _poses_from_original
+    from ..dataset.decode import load_depth, load_image
+    from ..dataset.index import _poses_from_original
+    from ..world.geometry import intrinsics_from_fov, invert_transform
 
     n = len(e["imgs"])
     P = np.asarray(e["poses"]) if "poses" in e else _poses_from_original(e, n)

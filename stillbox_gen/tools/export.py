@@ -40,11 +40,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import quat_from_matrix
-from .index import SPLITS, DatasetError, ResolutionRoot, Sequence, split_list_text
+from ..core.progress import bar
+from ..core.safepath import ensure_inside, is_inside, remove_stale, resolve_inside
+from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence, split_list_text
+from ..world.geometry import quat_from_matrix
 from .preview import pick_root
-from .progress import bar
-from .safepath import ensure_inside, is_inside, remove_stale, resolve_inside
 
 FORMATS = ("sfmlearner",)
 LINKS = ("copy", "hard", "symlink")

@@ -36,7 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .config import PRIMITIVE_KINDS, SceneConfig
+from ..core.config import PRIMITIVE_KINDS, SceneConfig
 from .geometry import make_transform, random_rotation
 from .scene_model import (  # noqa: F401  (re-exported: the scene API lives here)
     PARAM_KEYS,

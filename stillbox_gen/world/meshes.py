@@ -1,7 +1,7 @@
 """A scene's meshes in the world frame: walls and primitives, merged per texture (pure numpy).
 
 The primitives in their object frames, :class:`MeshData` and the texture mapping rules are in
-:mod:`stillbox_gen.mesh_primitives` (re-exported here: ``from stillbox_gen.meshes import
+:mod:`stillbox_gen.world.mesh_primitives` (re-exported here: ``from stillbox_gen.world.meshes import
 MeshData, primitive_mesh, ...`` keeps working).
 
 Speed without changing a bit: a scene is transformed in one pass over scene-wide float64 arrays

@@ -1,11 +1,11 @@
 """GL-free stand-ins for the render edge: a fake renderer and synthetic test scenes.
 
 Nothing here imports OpenGL. :class:`FakeRenderer` implements the
-:class:`stillbox_gen.render.Renderer` protocol for pipeline tests. :func:`synthetic_meshes`
+:class:`stillbox_gen.gl.renderer.Renderer` protocol for pipeline tests. :func:`synthetic_meshes`
 builds a Still Box-like scene (inward-facing box walls + textured primitives, merged into one
 mesh per texture id, world frame, metres) with the same fields as
-``stillbox_gen.meshes.MeshData``, independently of ``stillbox_gen.meshes`` so that render
-tests do not depend on the mesh builder.
+``stillbox_gen.world.meshes.MeshData``, independently of ``stillbox_gen.world.meshes`` so
+that render tests do not depend on the mesh builder.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class SimpleMesh:
-    """Stand-in with the fields of ``stillbox_gen.meshes.MeshData``.
+    """Stand-in with the fields of ``stillbox_gen.world.meshes.MeshData``.
 
     positions: ``(V, 3) float32`` world frame, metres. uv: ``(V, 2) float32`` (u right, v up,
     REPEAT wrap). faces: ``(F, 3) uint32`` counter-clockwise seen from outside.
@@ -177,7 +177,7 @@ def synthetic_meshes(
 
 
 def _pose(rng, ext, size, clearance):
-    from .geometry import random_rotation
+    from ..world.geometry import random_rotation
 
     T = np.eye(4)
     T[:3, :3] = random_rotation(rng)

@@ -1,4 +1,4 @@
-"""GL objects of :mod:`stillbox_gen.render_gl`: the shader program, textures, mesh buffers.
+"""GL objects of :mod:`stillbox_gen.gl.context`: the shader program, textures, mesh buffers.
 
 Every function takes ``gl`` (:class:`gl_api.GLFunctions`) and works on the current context.
 Textures are uploaded exactly as pyrender's ``Texture._add_to_context`` does (the frames are
@@ -11,7 +11,7 @@ import ctypes
 
 import numpy as np
 
-from . import gl_api as A
+from . import api as A
 
 
 def compile_program(gl, vertex: str, fragment: str) -> int:
@@ -76,7 +76,7 @@ def upload_texture(gl, img: np.ndarray, mip_cache=None, driver: str = "") -> int
     sizes = _mip_sizes(w, h)
     key = chain = None
     if mip_cache is not None:
-        from .texture_cache import mipmap_key
+        from ..world.texture_cache import mipmap_key
 
         key = mipmap_key(data, driver)
         chain = mip_cache.get_bytes(key, sum(3 * a * b for a, b in sizes))

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .index import ResolutionRoot, Sequence
+from ..dataset.index import ResolutionRoot, Sequence
 
 CAP_M = 100.0  # the trainer's target cap (metres)
 NOMINAL_DISPLACEMENT_M = 0.3  # DepthNet's D0
@@ -106,7 +106,7 @@ def object_figures(seq: Sequence) -> list[tuple[float, float]]:
     frame 0 (world = camera 0, OpenCV axes), from the scene description; [] if there is none."""
     if not seq.scene:
         return []
-    from .scene import Scene, bounding_radius
+    from ..world.scene import Scene, bounding_radius
 
     scene = Scene.from_dict(seq.scene)
     K = seq.intrinsics

@@ -10,7 +10,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .config import TrajectoryConfig
+from ..core.config import TrajectoryConfig
 from .geometry import (
     quat_from_matrix,
     random_direction_in_cone,

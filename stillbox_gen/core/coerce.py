@@ -1,7 +1,7 @@
 """Strict coercion of JSON / command-line values to a config field's annotated type.
 
 The one type check of every config field of both packages (the generator's and the trainer's
-configs go through :mod:`stillbox_gen.dataclass_io`, which calls :func:`coerce` with the
+configs go through :mod:`stillbox_gen.core.dataclass_io`, which calls :func:`coerce` with the
 field's resolved type). What each type accepts:
 
 - ``int``: an int, an integral float (``20.0``) or a string of one (``"20"``); never a bool;

@@ -2,7 +2,7 @@
 
 World frame = camera frame of frame 0 (OpenCV: x right, y down, z forward), metres. The JSON
 schema of :meth:`Scene.to_dict` is in docs/conventions.md ("Scene description"); sampling lives
-in :mod:`stillbox_gen.scene`, mesh building in :mod:`stillbox_gen.meshes`.
+in :mod:`stillbox_gen.world.scene`, mesh building in :mod:`stillbox_gen.world.meshes`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import PRIMITIVE_KINDS
+from ..core.config import PRIMITIVE_KINDS
 from .geometry import invert_transform
 
 WALL_FACES = ("-x", "+x", "-y", "+y", "-z", "+z")  # order of Box.textures (box frame)

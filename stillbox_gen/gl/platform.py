@@ -23,7 +23,7 @@ from __future__ import annotations
 import ctypes
 import os
 
-from . import gl_api as A
+from . import api as A
 
 CONTEXT_PATHS = ("direct", "pyrender")
 

@@ -1,0 +1,1 @@
+"""stillbox_gen.gl."""
