@@ -6,7 +6,7 @@ Tiny and self-contained: 32 px box scenes (tests/fixtures.write_box_root) as the
 box scenes (another seed, slower rotation) exported as footage as the target. Pretrains D+O
 (``--supervise-depth --supervise-rotation``, lr 1e-3, batch 4), then fine-tunes it on the
 footage ``--steps`` steps with each recipe, and prints the target's Abs Rel (GT median / pose
-scale, PoseNet-stabilised, scored by trainer.eval.transfer.score on every target scene) at the
+scale, PoseNet-stabilised, scored by trainer.studies.transfer.score on every target scene) at the
 start and after each recipe. The table in docs/transfer.md came from the defaults.
 """
 
@@ -26,7 +26,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from fixtures import write_box_root, write_footage_folder  # noqa: E402, I001
 from stillbox_gen.dataset.index import open_resolution_root  # noqa: E402
 from trainer.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig  # noqa: E402
-from trainer.eval.transfer import score  # noqa: E402
+from trainer.studies.transfer import score  # noqa: E402
 from trainer.loop import fit  # noqa: E402
 from trainer.methods.unsupervised import UnsupervisedOptions  # noqa: E402
 

@@ -131,14 +131,14 @@ def cmd_export_weights(argv: list[str]) -> int:
 
 def cmd_study(argv: list[str]) -> int:
     if argv and argv[0] == "compare":  # the paper's table (docs/compare.md)
-        from .eval.compare import main as compare_main
+        from .studies.compare import main as compare_main
 
         return compare_main(argv[1:])
     if argv[:1] == ["transfer"]:  # pretraining before fine-tuning (docs/transfer.md)
-        from .eval.transfer import main as transfer_main
+        from .studies.transfer import main as transfer_main
 
         return transfer_main(argv[1:])
-    from .eval.study import main as study_main  # study rotation ... (docs/studies.md)
+    from .studies.rotation import main as study_main  # study rotation ... (docs/studies.md)
 
     return study_main(argv)
 

@@ -10,7 +10,8 @@ Flags are derived from the config dataclasses and from the chosen method's optio
   ``B/config.json`` equals ``A/config.json``;
 - otherwise the defaults of ``--method`` (:data:`trainer.methods.DEFAULT_METHOD`).
 
-Used by ``fit`` (:mod:`trainer.cli`) and by the study's ``--train`` (:mod:`trainer.eval.study`).
+Used by ``fit`` (:mod:`trainer.cli`) and by the rotation study's ``--train``
+(:mod:`trainer.studies.rotation`).
 Bad input is one line (UsageError, ConfigError, DatasetError), before anything is written.
 """
 

@@ -17,9 +17,9 @@ from stillbox_gen.dataset.index import open_resolution_root
 from trainer.checkpoint import save_checkpoint
 from trainer.cli import main as cli_main
 from trainer.config import ConfigError, RunConfig
-from trainer.eval.study import main as study_main
 from trainer.methods import get_method
 from trainer.metrics import METRIC_NAMES
+from trainer.studies.rotation import main as study_main
 
 LEVELS = (0.0, 0.3, 1.0)
 BASE = ["--levels", "0,0.3,1", "--scenes", "2", "--preset", "tiny", "--resolution", "64",

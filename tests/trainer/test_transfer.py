@@ -143,11 +143,11 @@ def test_warmup_keeps_depthnet_exactly_and_trains_posenet(do_ckpt, box32, tmp_pa
 
 def _val_abs_rel(ckpt, root) -> tuple[float, float]:
     """(GT-median, pose-scale) Abs Rel on every scene of ``root`` (PoseNet-stabilised), by
-    the study's scoring (trainer.eval.transfer.score)."""
+    the study's scoring (trainer.studies.transfer.score)."""
     import argparse
 
     from stillbox_gen.dataset.index import open_resolution_root
-    from trainer.eval.transfer import score
+    from trainer.studies.transfer import score
 
     seqs = open_resolution_root(root).sequences(None)
     r = score(f"x={ckpt}", seqs, argparse.Namespace(device="cpu", batch_size=4),
@@ -197,7 +197,7 @@ def test_depthnet_lr_scale_makes_two_groups():
 
 def test_transfer_study_writes_everything_and_reuses_finished_runs(tmp_path, monkeypatch):
     from trainer import loop
-    from trainer.eval import transfer
+    from trainer.studies import transfer
 
     argv = ["--out", str(tmp_path / "s"), "--renderer", "fake", "--source-scenes", "6",
             "--target-scenes", "10", "--frames", "4", "--source-resolution", "32",

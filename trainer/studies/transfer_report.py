@@ -1,4 +1,4 @@
-"""Outputs of the transfer study (:mod:`trainer.eval.transfer`): ``results.json``,
+"""Outputs of the transfer study (:mod:`trainer.studies.transfer`): ``results.json``,
 ``results.csv``, ``report.md`` (a table laid out like the KITTI table of Pinard et al. 2018:
 one line per training, pretraining -> fine-tuning, Abs Rel .. δ < 1.25³, GT-median scale and
 then pose scale) and ``transfer_curves.png`` (target validation Abs Rel vs fine-tune step of the
@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .study_report import write_csv, write_json
+from .rotation_report import write_csv, write_json
 
 PLOT_FILE = "transfer_curves.png"
 COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")

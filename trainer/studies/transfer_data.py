@@ -1,4 +1,4 @@
-"""The data of the transfer study (:mod:`trainer.eval.transfer`): the source and target
+"""The data of the transfer study (:mod:`trainer.studies.transfer`): the source and target
 generator configs, the target's texture folder, and the target's footage export.
 
 Target footage = what a user's video with an IMU gives: frames, ``cam.txt`` and
@@ -76,7 +76,7 @@ def write_target_textures(folder: Path, count: int = 10, first_seed: int = 1000)
 
 def generate(cfg: GeneratorConfig, out: Path, a: argparse.Namespace, res: int) -> Path:
     """Generate (or reuse) ``cfg`` into ``out``; returns the resolution root."""
-    from .study import generate as generate_set
+    from .rotation import generate as generate_set
 
     ns = argparse.Namespace(gen_workers=a.gen_workers, renderer=a.renderer, resolution=res)
     return generate_set(cfg, out, ns)

@@ -21,7 +21,7 @@ from ``--preset`` with ``--train-scenes`` (seed ``--seed``) and ``--test-scenes`
 reused when finished, resumed otherwise; refused when trained with other settings);
 evaluations are cached in ``OUT/eval/<row>.json`` (keyed by checkpoint hash, test set and
 windows). Outputs: ``study_config.json``, ``results.json``, ``results.csv``, ``compare.md``,
-``compare.png`` (:mod:`trainer.eval.compare_report`).
+``compare.png`` (:mod:`trainer.studies.compare_report`).
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ from stillbox_gen.dataset.index import open_resolution_root
 
 from ..device import resolve_device
 from ..errors import ConfigError
+from ..eval.evaluate import load_for_eval, write_json
 from ..fit_args import build_fit_config
 from ..metrics import SCALES
-from .evaluate import load_for_eval, write_json
-from .study import generate, study_set_config
+from .rotation import generate, study_set_config
 
 
 @dataclass(frozen=True)
@@ -247,7 +247,7 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
     """Both scales (with intervals) of one row's checkpoint on the test windows; cached in
     ``OUT/eval/<row>.json``."""
     from ..data.streaming import sequence_windows
-    from .windows import evaluate_windows
+    from ..eval.windows import evaluate_windows
 
     m = load_row(a, key, ckpt, device)
     root = open_resolution_root(test)

@@ -1,4 +1,4 @@
-"""Outputs of ``study compare`` (:mod:`trainer.eval.compare`): CSV, JSON, PNG and the Markdown
+"""Outputs of ``study compare`` (:mod:`trainer.studies.compare`): CSV, JSON, PNG and the Markdown
 table in the paper's layout with the paper's numbers beside ours.
 
 Rows are flat dicts, one per (row, scale): every metric of :data:`trainer.metrics.METRIC_NAMES`,
@@ -11,10 +11,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from ..eval.bootstrap import overlap_summary
+from ..eval.evaluate import write_json
 from ..metrics import METRIC_NAMES
-from .bootstrap import overlap_summary
-from .evaluate import write_json
-from .study_report import row_value, write_csv
+from .rotation_report import row_value, write_csv
 
 PAPER_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")

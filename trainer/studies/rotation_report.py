@@ -1,4 +1,4 @@
-"""Outputs of a rotation study (:mod:`trainer.eval.study`): CSV, JSON, plot and Markdown report.
+"""Outputs of a rotation study (:mod:`trainer.studies.rotation`): CSV, JSON, plot, Markdown.
 
 Rows are flat dicts, one per (checkpoint, stabilisation, level, scale), with every metric of
 :data:`trainer.metrics.METRIC_NAMES`. The plot uses matplotlib's object API on an Agg canvas
@@ -13,9 +13,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..eval.bootstrap import overlap_summary
+from ..eval.evaluate import write_json
 from ..metrics import METRIC_LABELS, METRIC_NAMES
-from .bootstrap import overlap_summary
-from .evaluate import write_json
 
 CSV_COLUMNS = ("checkpoint", "method", "train_level", "stabilization", "level", "level_deg_s",
                "scale", "pairs", "pair_gap", "images", "skipped_images", *METRIC_NAMES,

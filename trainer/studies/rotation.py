@@ -31,7 +31,7 @@ d / |t_pred|``) and ``gt_scale`` (per-image median ratio), through the one windo
 ``--train`` also trains one model per level (``fit``, small budget) on a training set of that
 level (seed ``--train-seed``, never the test seed) and evaluates those models on every level.
 Outputs: ``study_config.json`` (rerun with ``--config``), ``results.json``, ``results.csv``,
-``rotation_study.png``, ``report.md`` (:mod:`trainer.eval.study_report`).
+``rotation_study.png``, ``report.md`` (:mod:`trainer.studies.rotation_report`).
 """
 
 from __future__ import annotations
@@ -54,11 +54,11 @@ from stillbox_gen.dataset.index import open_resolution_root
 
 from ..device import resolve_device
 from ..errors import ConfigError
+from ..eval.evaluate import load_for_eval
+from ..eval.windows import evaluate_windows
 from ..fit_args import build_fit_config
 from ..methods import DEFAULT_METHOD, METHODS, EvalModels
 from ..metrics import SCALES
-from .evaluate import load_for_eval
-from .windows import evaluate_windows
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -261,7 +261,7 @@ def train_level(a: argparse.Namespace, level: float, root: Path, run_dir: Path) 
 
 def run_study(a: argparse.Namespace) -> dict[str, Any]:
     """Generate, (train,) evaluate and report; returns the results dict (results.json)."""
-    from .study_report import write_outputs
+    from .rotation_report import write_outputs
 
     out = Path(a.out)
     device = resolve_device(a.device)

@@ -22,7 +22,7 @@ the unsupervised method, so they differ only in where they start and what superv
 - ``s_t_o``: the same with orientation supervision (``--supervise-rotation``, the IMU);
 - ``t``, ``t_o``: the same two trainings on T from random weights.
 
-Scoring: on the held-out target test scenes, per scene, by :func:`trainer.eval.study.
+Scoring: on the held-out target test scenes, per scene, by :func:`trainer.studies.rotation.
 evaluate_model` (every non-middle frame of each 3-frame window as the reference; metrics by
 :func:`trainer.metrics.scaled_metrics` under GT median and pose scale). A row is scored with
 the stabilisation it would have when deployed: PoseNet's rotation without O, the IMU's (GT)
@@ -31,7 +31,7 @@ intervals). Validation curves: the same protocol on the target val scenes every
 ``--eval-every`` steps (training is chunked with ``fit --resume``, which continues exactly).
 
 Outputs: ``study_config.json``, ``results.json``, ``results.csv``, ``report.md`` (the table,
-laid out like the paper's), ``transfer_curves.png`` (:mod:`trainer.eval.transfer_report`).
+laid out like the paper's), ``transfer_curves.png`` (:mod:`trainer.studies.transfer_report`).
 Resumable: generated sets, footage, runs, curve points and scores are reused; an ``OUT`` made
 with other settings is refused.
 """
@@ -204,9 +204,9 @@ def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dic
     the mean over every image with ``ci95`` (a bootstrap over the test scenes,
     :func:`trainer.eval.bootstrap.accumulator_ci`) and ``scenes``."""
     from ..device import resolve_device
+    from ..eval.windows import evaluate_windows
     from ..metrics import SCALES
-    from .study import load_model
-    from .windows import evaluate_windows
+    from .rotation import load_model
 
     device = resolve_device(a.device)
     m = load_model(spec, device, None)
