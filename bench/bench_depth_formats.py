@@ -21,7 +21,7 @@ import numpy as np
 from stillbox_gen import pipeline
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.dataset.exr import EXR_COMPRESSIONS, read_exr_depth, write_exr_depth
-from stillbox_gen.gl.renderer import make_renderer
+from stillbox_gen.factories import make_renderer
 from stillbox_gen.world.geometry import intrinsics_from_fov
 from stillbox_gen.world.meshes import scene_meshes
 from stillbox_gen.world.textures import TextureBank
@@ -32,7 +32,7 @@ def render_depths(res: int, scenes: int, frames: int) -> list[np.ndarray]:
         "num_scenes": scenes, "render.resolutions": (res,), "trajectory.num_frames": frames,
     }).validate()
     bank = TextureBank.bundled()
-    renderer = make_renderer(cfg.render, bank.get)
+    renderer = make_renderer("gl", cfg, bank)
     K = intrinsics_from_fov(res, res, cfg.render.hfov_deg)
     out = []
     for i in range(scenes):

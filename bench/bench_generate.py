@@ -40,7 +40,7 @@ import numpy as np
 
 from stillbox_gen.core.config import JPEG_ENCODERS
 from stillbox_gen.core.presets import preset_config
-from stillbox_gen.gl.renderer import make_renderer
+from stillbox_gen.factories import make_renderer
 from stillbox_gen.world.geometry import intrinsics_from_fov
 
 
@@ -87,7 +87,7 @@ def main(argv=None) -> None:
             "output.jpeg_encoder": enc,
         }).validate() for enc in args.jpeg_encoder}
         cfg = cfgs[args.jpeg_encoder[0]]
-        renderer = make_renderer(cfg.render, bank.get)
+        renderer = make_renderer("gl", cfg, bank)
         specs = [pipeline.build_scene(cfg, i, bank) for i in range(args.scenes)]
         scenes = [(scene_meshes(s.scene), s.motion.poses()) for s in specs]
         tris = np.mean([sum(m.num_faces for m in ms.values()) for ms, _ in scenes])

@@ -64,7 +64,7 @@ class ShardJob:
 
     cfg_json: str
     out: str
-    renderer_kind: str = "pyrender"
+    renderer_kind: str = "gl"
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,20 @@ from __future__ import annotations
 
 from .core.config import GeneratorConfig
 
-RENDERERS = ("pyrender", "fake")
+#: Renderer kinds: ``"gl"`` (:class:`stillbox_gen.gl.renderer.GLRenderer`) or ``"fake"``
+#: (:class:`stillbox_gen.gl.fake.FakeRenderer`, no GL). ``"pyrender"`` is the old name of
+#: ``"gl"`` (the renderer stopped using pyrender's pass); configs and flags still accept it.
+RENDERERS = ("gl", "fake")
+RENDERER_ALIASES = {"pyrender": "gl"}
+RENDERER_CHOICES = RENDERERS + tuple(RENDERER_ALIASES)
+
+
+def renderer_kind(name: str) -> str:
+    """The canonical kind for ``name`` (``"pyrender"`` -> ``"gl"``); ValueError if unknown."""
+    kind = RENDERER_ALIASES.get(name, name)
+    if kind not in RENDERERS:
+        raise ValueError(f"renderer must be one of {RENDERER_CHOICES}, got {name!r}")
+    return kind
 
 
 def make_bank(cfg: GeneratorConfig, cache_dir=None):
@@ -26,15 +39,19 @@ def make_bank(cfg: GeneratorConfig, cache_dir=None):
     return TextureBank.bundled(cache_dir=cache_dir)
 
 
-def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None):
-    """``"pyrender"`` (EGL/OSMesa, on EGL device ``device_index``; settings from
-    ``cfg.render``, textures from ``bank``, mipmaps cached next to the bank's texels) or
-    ``"fake"`` (no GL)."""
-    if kind == "fake":
+def make_renderer(kind: str, cfg: GeneratorConfig, bank, device_index: int | None = None,
+                  cache_dir=None):
+    """The one renderer factory. ``"gl"`` (or its old name ``"pyrender"``): a
+    :class:`stillbox_gen.gl.renderer.GLRenderer` on EGL/OSMesa (EGL device ``device_index``),
+    set up from ``cfg.render``, textures from ``bank``, mipmaps cached in ``cache_dir`` (default:
+    next to the bank's texels, none for a bank without a cache); ``"fake"``: no GL."""
+    if renderer_kind(kind) == "fake":
         from .gl.fake import FakeRenderer
 
         return FakeRenderer()
-    from .gl.renderer import make_renderer as make_gl_renderer
+    from .gl.renderer import GLRenderer
 
-    return make_gl_renderer(cfg.render, bank.get, device_index=device_index,
-                            cache_dir=getattr(bank, "cache_dir", None))
+    r = cfg.render
+    return GLRenderer(bank.get, shading=r.shading, backend=r.backend, z_near=r.z_near,
+                      z_far=r.z_far, ambient=r.ambient, device_index=device_index,
+                      cache_dir=cache_dir or getattr(bank, "cache_dir", None))

@@ -17,6 +17,7 @@ from pathlib import Path
 from .boundary import UsageError
 from .core.config import GeneratorConfig
 from .core.dataclass_io import deep_merge, parse_value, read_json_object
+from .factories import RENDERER_CHOICES
 
 
 def add_generate_flags(p: argparse.ArgumentParser) -> None:
@@ -85,7 +86,7 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
                    help="when stdout is not a terminal (nohup, a scheduler, > log): a plain "
                         "progress line every SECONDS (default 30)")
     p.add_argument("--print-config", action="store_true", help="print the resolved config and exit")
-    p.add_argument("--renderer", choices=["pyrender", "fake"], default="pyrender",
+    p.add_argument("--renderer", choices=RENDERER_CHOICES, default="gl",
                    help=argparse.SUPPRESS)
 
 

@@ -279,7 +279,7 @@ def run_generation(
     workers: int | None = None,
     overwrite: bool = False,
     quiet: bool = False,
-    renderer_kind: str = "pyrender",
+    renderer_kind: str = "gl",
     executor: str = "local",
     ray_address: str | None = None,
     gpus_per_task: float = 0.0,

@@ -25,11 +25,11 @@ from __future__ import annotations
 
 import io
 import json
-import sys
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import gl
 from .core.config import GeneratorConfig, OutputConfig
 from .dataset import index
 from .dataset.index import SequenceQueries
@@ -117,8 +117,8 @@ def render_scene(cfg: GeneratorConfig, scene_index: int, bank, renderer,
         resolution=(r, r), scene_index=int(scene_index), seed=int(cfg.seed), scene=scene)
 
 
-def worker_context(renderer: str = "pyrender") -> str | None:
+def worker_context(renderer: str = "gl") -> str | None:
     """``multiprocessing_context`` for DataLoaders whose workers render with ``renderer``:
-    ``"spawn"`` when they use GL and this process has loaded OpenGL (forked children of a GL
-    process hang), else None (the default fork, much faster to start)."""
-    return "spawn" if renderer != "fake" and "OpenGL" in sys.modules else None
+    ``"spawn"`` when they use GL and this process has loaded GL (:func:`stillbox_gen.gl.loaded`:
+    forked children of a GL process hang), else None (the default fork, much faster to start)."""
+    return "spawn" if renderer != "fake" and gl.loaded() else None

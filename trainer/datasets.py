@@ -65,7 +65,7 @@ def _generator(config: str | GeneratorConfig) -> GeneratorConfig:
 def stream_pairs(config: str | GeneratorConfig = "stillbox", resolution: int | None = None, *,
                  first_scene: int = 0, num_scenes: int | None = None, frame_shift: int = 3,
                  max_depth: float = 100.0, nominal: float = 0.3, seed: int = 0,
-                 chunk_scenes: int = 8, renderer: str = "pyrender") -> SceneStream:
+                 chunk_scenes: int = 8, renderer: str = "gl") -> SceneStream:
     """Endless (or ``num_scenes``) :class:`PairSample` training pairs of scenes rendered on
     the fly from a preset name or a :class:`GeneratorConfig`, shuffled within chunks of
     ``chunk_scenes`` scenes. Use with ``DataLoader(stream, batch_size=B, num_workers=W)``
@@ -80,7 +80,7 @@ def stream_windows(config: str | GeneratorConfig = "stillbox-rot",
                    resolution: int | None = None, *, seq_length: int = 3, gap: int = 1,
                    first_scene: int = 0, num_scenes: int | None = None, seed: int = 0,
                    flips: bool = True, chunk_scenes: int = 8,
-                   renderer: str = "pyrender") -> SceneStream:
+                   renderer: str = "gl") -> SceneStream:
     """Like :func:`stream_pairs`, yielding :class:`SequenceSample` training windows of
     ``seq_length`` frames ``gap`` apart (the unsupervised method's samples)."""
     make = WindowChunk(seq_length, gap, seed, flips)

@@ -29,10 +29,13 @@ import numpy as np
 
 # Library names probed for each backend (module-level names here so tests can simulate a
 # missing one; defined in gl_api, the lowest layer, from which the GL side loads them).
+from ..core.config import RENDER_BACKENDS, SHADING_MODES
+from . import loaded as gl_loaded
 from .api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
 
-BACKENDS = ("auto", "egl", "osmesa")
-SHADINGS = ("flat", "lit")
+# One list each, owned by the typed config (which validates them before a renderer exists).
+BACKENDS = RENDER_BACKENDS
+SHADINGS = SHADING_MODES
 
 #: OpenCV camera axes -> OpenGL camera axes (y up, z backward): ``T_cam_gl``.
 T_CAM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -46,7 +49,7 @@ class RendererUnavailable(RuntimeError):
 
 
 class Renderer(Protocol):
-    """What the pipeline needs from a renderer (implemented by :class:`PyrenderRenderer` and
+    """What the pipeline needs from a renderer (implemented by :class:`GLRenderer` and
     :class:`stillbox_gen.gl.fake.FakeRenderer`).
 
     ``meshes`` maps texture id -> mesh (``stillbox_gen.world.meshes.MeshData`` fields: positions
@@ -206,8 +209,8 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
     """Resolve ``"auto" | "egl" | "osmesa"`` (env ``STILLBOX_GL`` overrides ``auto``) to a
     working backend, or raise :class:`RendererUnavailable`.
 
-    If a GL platform was already loaded in this process (our GL side, :mod:`render_gl`, or
-    PyOpenGL), its platform is the only possible one."""
+    If a GL platform was already loaded in this process (:func:`stillbox_gen.gl.loaded`), its
+    platform is the only possible one."""
     if requested not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {requested!r}")
     if requested == "auto":
@@ -215,8 +218,7 @@ def select_backend(requested: str = "auto", device_index: int | None = None) -> 
         if requested not in BACKENDS:
             raise RendererUnavailable(f"STILLBOX_GL={requested!r}: choose egl or osmesa")
     current = os.environ.get("PYOPENGL_PLATFORM")
-    loaded = "OpenGL" in sys.modules or f"{__package__}.render_gl" in sys.modules
-    if loaded and current in ("egl", "osmesa"):
+    if gl_loaded() and current in ("egl", "osmesa"):
         if requested not in ("auto", current):
             raise RendererUnavailable(
                 f"OpenGL already initialised for {current} in this process; cannot use "
@@ -253,7 +255,7 @@ def _prepare_platform(backend: str, device_index: int | None) -> None:
 # --------------------------------------------------------------------------------- renderer
 
 
-class PyrenderRenderer:
+class GLRenderer:
     """Offscreen renderer on pyrender's EGL/OSMesa platforms with a lean single-sample pass.
 
     textures: ``texture_id -> (H, W, 3) uint8`` (image row 0 = top of the texture = v = 1);
@@ -381,18 +383,6 @@ class PyrenderRenderer:
             pass
 
 
-def make_renderer(
-    render_cfg, textures: Callable[[str], np.ndarray], device_index: int | None = None,
-    cache_dir=None,
-) -> PyrenderRenderer:
-    """A :class:`PyrenderRenderer` from a ``config.RenderConfig`` (``cache_dir``: mipmaps)."""
-    return PyrenderRenderer(
-        textures,
-        shading=render_cfg.shading,
-        backend=render_cfg.backend,
-        z_near=render_cfg.z_near,
-        z_far=render_cfg.z_far,
-        ambient=render_cfg.ambient,
-        device_index=device_index,
-        cache_dir=cache_dir,
-    )
+#: The class's name before it stopped using pyrender's renderer (its platforms are only the
+#: fallback now); kept so that code written against it still runs.
+PyrenderRenderer = GLRenderer

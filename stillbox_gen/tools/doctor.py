@@ -101,7 +101,7 @@ def _probe_main(backend: str, device: int | None) -> None:
     result: dict = {"ok": False}
     try:
         from ..gl.fake import synthetic_meshes
-        from ..gl.renderer import PyrenderRenderer
+        from ..gl.renderer import GLRenderer
         from ..world.geometry import intrinsics_from_fov, make_transform
 
         meshes = synthetic_meshes(np.random.default_rng(0))
@@ -115,7 +115,7 @@ def _probe_main(backend: str, device: int | None) -> None:
                 tex[tid] = np.repeat(tex[tid], 3, axis=2)
             return tex[tid]
 
-        r = PyrenderRenderer(texture, backend=backend, device_index=device)
+        r = GLRenderer(texture, backend=backend, device_index=device)
         K = intrinsics_from_fov(PROBE_SIZE, PROBE_SIZE, 90.0)
         poses = [make_transform(np.eye(3), np.array([0.0, 0.0, 0.05 * k]))
                  for k in range(PROBE_FRAMES)]

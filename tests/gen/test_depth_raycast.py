@@ -18,7 +18,7 @@ import trimesh  # noqa: E402
 from trimesh.ray.ray_pyembree import RayMeshIntersector  # noqa: E402
 
 from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes  # noqa: E402
-from stillbox_gen.gl.renderer import PyrenderRenderer  # noqa: E402
+from stillbox_gen.gl.renderer import GLRenderer  # noqa: E402
 
 
 def _rodrigues(rotvec) -> np.ndarray:
@@ -62,7 +62,7 @@ def check_depth(rendered: np.ndarray, reference: np.ndarray) -> tuple[float, flo
 
 @pytest.fixture(scope="module")
 def renderer():
-    r = PyrenderRenderer(pattern_textures(64), shading="flat", z_near=0.05, z_far=500.0)
+    r = GLRenderer(pattern_textures(64), shading="flat", z_near=0.05, z_far=500.0)
     yield r
     r.close()
 

@@ -16,8 +16,9 @@ import pytest
 
 from stillbox_gen import pipeline
 from stillbox_gen.core.presets import preset_config
+from stillbox_gen.factories import make_renderer
 from stillbox_gen.gl import api as gl_api
-from stillbox_gen.gl.renderer import _prepare_platform, make_renderer, select_backend
+from stillbox_gen.gl.renderer import _prepare_platform, select_backend
 from stillbox_gen.world.geometry import intrinsics_from_fov
 from stillbox_gen.world.meshes import scene_meshes
 from stillbox_gen.world.textures import TextureBank
@@ -57,7 +58,7 @@ def test_direct_context_renders_pyrenders_bytes(monkeypatch):
     out = {}
     for path in ("direct", "pyrender"):
         monkeypatch.setenv("STILLBOX_GL_CONTEXT", path)
-        r = make_renderer(cfg.render, bank.get)
+        r = make_renderer("gl", cfg, bank)
         out[path] = r.render_sequence(meshes, poses, K, 64, 64)
         assert r._gl._platform.path == path
         r.close()
@@ -217,7 +218,7 @@ def test_cached_mipmaps_render_the_same_bytes(tmp_path, monkeypatch):
     K = intrinsics_from_fov(64, 64, cfg.render.hfov_deg)
     frames, generated = [], []
     for cache in (None, tmp_path, tmp_path, tmp_path):  # none, cold, warm, after corruption
-        r = make_renderer(cfg.render, bank.get, cache_dir=cache)
+        r = make_renderer("gl", cfg, bank, cache_dir=cache)
         r._context()
         from stillbox_gen.gl import context as render_gl  # the platform is set now
 

@@ -15,7 +15,7 @@ import pytest
 
 from stillbox_gen.gl import renderer as render
 from stillbox_gen.gl.fake import FakeRenderer, SimpleMesh, pattern_textures, synthetic_meshes
-from stillbox_gen.gl.renderer import PyrenderRenderer, RendererUnavailable, select_backend
+from stillbox_gen.gl.renderer import GLRenderer, RendererUnavailable, select_backend
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,7 +52,7 @@ K64 = np.array([[32.0, 0, 32], [0, 32.0, 32], [0, 0, 1]])
 
 @pytest.fixture(scope="module")
 def flat():
-    r = PyrenderRenderer(SOLIDS.__getitem__, shading="flat")
+    r = GLRenderer(SOLIDS.__getitem__, shading="flat")
     yield r
     r.close()
 
@@ -86,7 +86,7 @@ def test_missing_backends_name_the_packages(monkeypatch):
         select_backend("egl")
     assert "libosmesa6" not in str(e.value)
     with pytest.raises(RendererUnavailable, match="libosmesa6"):
-        PyrenderRenderer(SOLIDS.__getitem__, backend="osmesa")
+        GLRenderer(SOLIDS.__getitem__, backend="osmesa")
 
 
 def test_one_platform_per_process(flat, monkeypatch):
@@ -142,7 +142,7 @@ def test_flat_is_exact_texture_colour_and_lit_applies_world_fixed_light():
     const = MeshData(q.positions, q.uv, q.faces, q.normals, np.full(4, 0.2, np.float32))
     out = {}
     for shading in ("flat", "lit"):
-        with PyrenderRenderer(SOLIDS.__getitem__, shading=shading, ambient=0.3) as r:
+        with GLRenderer(SOLIDS.__getitem__, shading=shading, ambient=0.3) as r:
             out[shading] = r.render({"grey": const}, np.eye(4), K64, 64, 64)
     (rgb_f, d_f), (rgb_l, d_l) = out["flat"], out["lit"]
     hit = d_f > 0
@@ -152,7 +152,7 @@ def test_flat_is_exact_texture_colour_and_lit_applies_world_fixed_light():
     want = 128 * (0.3 + 0.7 * 0.2)  # 56.3
     assert np.abs(rgb_l[hit].astype(float) - want).max() <= 1.0
     # No lights in a mesh (light None) renders the texture colour in lit mode too.
-    with PyrenderRenderer(SOLIDS.__getitem__, shading="lit", ambient=0.3) as r:
+    with GLRenderer(SOLIDS.__getitem__, shading="lit", ambient=0.3) as r:
         rgb_n, _ = r.render({"grey": q}, np.eye(4), K64, 64, 64)
     assert np.all(rgb_n[hit] == 128)
     # A light straight on the surface gives the full colour, one behind it the ambient floor.
@@ -175,7 +175,7 @@ def test_lit_colour_of_a_surface_point_does_not_depend_on_the_view():
         [0.3, -0.2, -1.0]), 1.0)])
     mesh = {"grey": MeshData(q.positions, q.uv, q.faces, q.normals, light)}
     T2 = make_transform(so3_exp([0.0, 0.3, 0.0]), [1.5, 0.5, 2.0])
-    with PyrenderRenderer(SOLIDS.__getitem__, shading="lit", ambient=0.3) as r:
+    with GLRenderer(SOLIDS.__getitem__, shading="lit", ambient=0.3) as r:
         a, da = r.render(mesh, np.eye(4), K64, 64, 64)
         b, db = r.render(mesh, T2, K64, 64, 64)
     assert (da > 0).all() and (db > 0).all()
@@ -211,7 +211,7 @@ def test_texture_not_mirrored(flat):
     img[:32, 32:] = (0, 255, 0)
     img[32:, :32] = (0, 0, 255)
     img[32:, 32:] = (255, 255, 255)
-    with PyrenderRenderer({"q": img}.__getitem__) as r:
+    with GLRenderer({"q": img}.__getitem__) as r:
         rgb, _ = r.render({"q": fronto_quad(2.0, 1.5)}, np.eye(4), K64, 64, 64)
     assert tuple(rgb[16, 16]) == (255, 0, 0)
     assert tuple(rgb[16, 48]) == (0, 255, 0)
@@ -225,7 +225,7 @@ def test_texture_repeat_wrap():
     img[:, 8:] = (0, 255, 0)
     m = fronto_quad(2.0, 1.5)
     m = SimpleMesh(m.positions, m.uv * np.float32(2.0), m.faces, m.normals)  # u in [0, 2]
-    with PyrenderRenderer({"s": img}.__getitem__) as r:
+    with GLRenderer({"s": img}.__getitem__) as r:
         rgb, _ = r.render({"s": m}, np.eye(4), K64, 64, 64)
     row = rgb[32, 10:54, 0] > 128  # red along the row: red, green, red, green
     assert np.count_nonzero(np.diff(row.astype(int))) == 3
@@ -237,7 +237,7 @@ def test_texture_repeat_wrap():
 def test_scene_cache_and_no_gl_object_leak():
     tex = pattern_textures(32)
     K = np.array([[16.0, 0, 16], [0, 16.0, 16], [0, 0, 1]])
-    with PyrenderRenderer(tex, max_textures=8) as r:
+    with GLRenderer(tex, max_textures=8) as r:
         counts = []
         for i in range(24):
             meshes = synthetic_meshes(np.random.default_rng(i), num_primitives=3, num_textures=4)
@@ -288,7 +288,7 @@ def test_nothing_hit_is_zero(flat):
 OSMESA_SCRIPT = """
 import json, resource, sys
 import numpy as np
-from stillbox_gen.gl.renderer import PyrenderRenderer
+from stillbox_gen.gl.renderer import GLRenderer
 from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes
 
 def rss_mb():
@@ -297,7 +297,7 @@ def rss_mb():
 
 meshes = synthetic_meshes(np.random.default_rng(1), num_primitives=8)
 K = np.array([[32.0, 0, 32], [0, 32.0, 32], [0, 0, 1]])
-r = PyrenderRenderer(pattern_textures(64), backend="osmesa")
+r = GLRenderer(pattern_textures(64), backend="osmesa")
 rss = []
 for i in range(200):
     T = np.eye(4)
@@ -329,7 +329,7 @@ def test_osmesa_renders_like_egl_and_memory_stays_flat(tmp_path):
     assert grow < 8.0, f"RSS grew {grow:.1f} MB over 180 OSMesa frames"
 
     meshes = synthetic_meshes(np.random.default_rng(1), num_primitives=8)
-    with PyrenderRenderer(pattern_textures(64)) as r:
+    with GLRenderer(pattern_textures(64)) as r:
         rgb, depth = r.render(meshes, np.eye(4), K64, 64, 64)
     d_os, c_os = np.load(d_path), np.load(c_path)
     rel = np.abs(d_os - depth) / np.maximum(depth, 1e-6)

@@ -9,7 +9,7 @@ import pytest
 
 from stillbox_gen.core.config import TrajectoryConfig
 from stillbox_gen.gl.fake import pattern_textures, synthetic_meshes
-from stillbox_gen.gl.renderer import PyrenderRenderer
+from stillbox_gen.gl.renderer import GLRenderer
 from stillbox_gen.world.geometry import intrinsics_from_fov, invert_transform
 from stillbox_gen.world.trajectory import sample_motion
 
@@ -57,7 +57,7 @@ def test_warp_explains_next_frame(rotation):
     poses = motion.poses()
     W = 128
     K = intrinsics_from_fov(W, W, 90.0)
-    with PyrenderRenderer(pattern_textures(32)) as r:  # smooth when magnified
+    with GLRenderer(pattern_textures(32)) as r:  # smooth when magnified
         rgb, depth = r.render_sequence(meshes, poses, K, W, W)
     k = 1
     T_k1_k = invert_transform(poses[k + 1]) @ poses[k]  # frame k -> frame k+1 coordinates

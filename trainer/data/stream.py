@@ -43,7 +43,8 @@ class SceneStream(IterableDataset):
         samples``; None yields the sequences themselves. If it has ``count(lengths) -> int``
         (samples it makes of a chunk of those sequence lengths), resuming skips whole chunks
         without rendering them.
-    renderer: ``"pyrender"`` or ``"fake"`` (:func:`stillbox_gen.factories.make_renderer`).
+    renderer: ``"gl"`` (old name ``"pyrender"``) or ``"fake"``
+        (:func:`stillbox_gen.factories.make_renderer`).
     codec: ``"disk"`` (RGB through the dataset's image codec) or ``"raw"`` (rendered pixels).
     rank / world: DDP rank and size (default: env ``RANK`` / ``WORLD_SIZE``, set by torchrun).
     repeat: cycle over ``num_scenes`` forever instead of one pass.
@@ -52,7 +53,7 @@ class SceneStream(IterableDataset):
     def __init__(self, cfg: GeneratorConfig, resolution: int | None = None, *,
                  first_scene: int = 0, num_scenes: int | None = None, chunk_scenes: int = 1,
                  transform: Callable[[list[RenderedSequence], int], Iterable] | None = None,
-                 renderer: str = "pyrender", codec: str = "disk", rank: int | None = None,
+                 renderer: str = "gl", codec: str = "disk", rank: int | None = None,
                  world: int | None = None, repeat: bool = False):
         super().__init__()
         cfg.validate()
@@ -180,7 +181,7 @@ def _identity(x):
 
 
 def render_scenes(cfg: GeneratorConfig, scene_indices: range, resolution: int | None = None, *,
-                  renderer: str = "pyrender", codec: str = "disk",
+                  renderer: str = "gl", codec: str = "disk",
                   in_subprocess: bool = True) -> list[RenderedSequence]:
     """Render consecutive scenes (e.g. a fixed validation set) into memory, in order. With
     ``in_subprocess`` the GL context lives in a short-lived worker process, so the caller never

@@ -38,6 +38,7 @@ from torch.utils.data import IterableDataset
 from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.core.dataclass_io import deep_merge, parse_value
 from stillbox_gen.core.presets import preset_config
+from stillbox_gen.factories import RENDERER_CHOICES
 from stillbox_gen.stream import worker_context
 
 from ..errors import ConfigError
@@ -58,7 +59,7 @@ class StreamSpec:
     chunk_scenes: int = 8
     samples_per_scene: int = 0
     scenes: int = 0
-    renderer: str = "pyrender"
+    renderer: str = "gl"
     codec: str = "disk"
 
 
@@ -111,8 +112,8 @@ def parse_stream_spec(text: str) -> StreamSpec:
             or spec.scenes < 0:
         raise ConfigError(f"stream spec {text!r}: need val_scenes, chunk_scenes >= 1 and "
                           "samples_per_scene, scenes >= 0")
-    if spec.renderer not in ("pyrender", "fake") or spec.codec not in ("disk", "raw"):
-        raise ConfigError(f"stream spec {text!r}: renderer pyrender|fake, codec disk|raw")
+    if spec.renderer not in RENDERER_CHOICES or spec.codec not in ("disk", "raw"):
+        raise ConfigError(f"stream spec {text!r}: renderer gl|fake, codec disk|raw")
     return spec
 
 

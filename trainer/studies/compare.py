@@ -36,6 +36,7 @@ from typing import Any
 
 from stillbox_gen.boundary import OneLineParser
 from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.factories import RENDERER_CHOICES
 
 from ..device import resolve_device
 from ..errors import ConfigError
@@ -115,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-batch-size", type=int, default=8)
     p.add_argument("--device", default="auto")
     p.add_argument("--gen-workers", type=int, help="generator processes (default: auto)")
-    p.add_argument("--renderer", default="pyrender", choices=("pyrender", "fake"),
+    p.add_argument("--renderer", default="gl", choices=RENDERER_CHOICES,
                    help=argparse.SUPPRESS)
     return p
 

@@ -51,6 +51,7 @@ from stillbox_gen.boundary import OneLineParser
 from stillbox_gen.core.config import ConfigError as GenConfigError
 from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.factories import RENDERER_CHOICES
 
 from ..device import resolve_device
 from ..errors import ConfigError
@@ -81,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--device", default="auto")
     p.add_argument("--gen-workers", type=int, help="generator processes (default: auto)")
-    p.add_argument("--renderer", default="pyrender", choices=("pyrender", "fake"),
+    p.add_argument("--renderer", default="gl", choices=RENDERER_CHOICES,
                    help=argparse.SUPPRESS)
     p.add_argument("--train", action="store_true", help="also train one model per level")
     p.add_argument("--train-method", default=DEFAULT_METHOD, choices=sorted(METHODS))

@@ -48,6 +48,7 @@ from typing import Any
 
 from stillbox_gen.boundary import OneLineParser
 from stillbox_gen.dataset.index import open_resolution_root
+from stillbox_gen.factories import RENDERER_CHOICES
 
 from ..errors import ConfigError
 from .transfer_data import (
@@ -123,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--finetune-args", default=FINETUNE_DEFAULT,
         help=f"`fit` flags of the S -> T fine-tunes (default: {FINETUNE_DEFAULT!r})")
     add("--gen-workers", type=int, default=1, help="generator processes")
-    add("--renderer", default="pyrender", choices=("pyrender", "fake"), help=argparse.SUPPRESS)
+    add("--renderer", default="gl", choices=RENDERER_CHOICES, help=argparse.SUPPRESS)
     return p
 
 
