@@ -49,7 +49,7 @@ from trainer.device import resolve_device  # noqa: E402
 from trainer.feed import resolve_workers  # noqa: E402
 from trainer.finetune import param_groups  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
-from trainer.methods import get_method  # noqa: E402
+from trainer.methods import get_method, run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
 
 PRESET, SEED = "stillbox-rot", 1
@@ -65,7 +65,7 @@ def disk_root(out: Path, size: int, scenes: int) -> Path:
 
 def run_cfg(size: int, batch: int, workers: int, threads: int) -> RunConfig:
     spec = f"stream:{PRESET}:resolution={size},seed={SEED},val_scenes=1,chunk_scenes=4"
-    return RunConfig(method="supervised", options=SupervisedOptions(),
+    return run_config(method="supervised", options=SupervisedOptions(),
                      data=DataConfig(root=spec, workers=workers),
                      train=TrainConfig(batch_size=batch, threads=threads)).validate()
 

@@ -28,10 +28,11 @@ sys.path.insert(0, str(ROOT))
 
 from timing import samples_per_second  # noqa: E402  (bench/timing.py)
 
-from trainer.config import OptimConfig, RunConfig, TrainConfig  # noqa: E402
+from trainer.config import OptimConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, batch_to, load_sequences, train_loader  # noqa: E402
 from trainer.device import resolve_device  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
+from trainer.methods import run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
 
 
@@ -56,7 +57,7 @@ def loader_rate(root: Path, batch: int, workers: int, batches: int) -> float:
 
 def train_rate(root: Path, batch: int, steps: int, bf16: bool, channels_last: bool,
                device: torch.device) -> float:
-    cfg = RunConfig(train=TrainConfig(batch_size=batch, bf16=bf16, channels_last=channels_last),
+    cfg = run_config(train=TrainConfig(batch_size=batch, bf16=bf16, channels_last=channels_last),
                     optim=OptimConfig(), options=SupervisedOptions())
     method = SupervisedMethod()
     torch.manual_seed(0)

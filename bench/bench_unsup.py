@@ -25,9 +25,10 @@ import torch
 from timing import samples_per_second  # bench/timing.py
 
 from stillbox_gen.world.geometry import intrinsics_from_fov, make_transform, so3_exp
-from trainer.config import DataConfig, OptimConfig, RunConfig
+from trainer.config import DataConfig, OptimConfig
 from trainer.data.sequences import SequenceBatch
 from trainer.loop import build_optimizer
+from trainer.methods import run_config
 from trainer.methods.unsupervised import UnsupervisedMethod, UnsupervisedOptions
 
 
@@ -51,7 +52,7 @@ def fake_batch(B: int, N: int, size: int, device: torch.device, seed: int = 0) -
 
 
 def bench(size: int, N: int, B: int, steps: int, device: torch.device, sup: bool) -> float:
-    cfg = RunConfig(method="unsupervised", data=DataConfig(root="unused"),
+    cfg = run_config(method="unsupervised", data=DataConfig(root="unused"),
                     options=UnsupervisedOptions(seq_length=N, supervise_rotation=sup))
     method = UnsupervisedMethod()
     torch.manual_seed(0)
@@ -98,7 +99,7 @@ def learning_check(a) -> None:
     tag += "_sup_trans" if a.supervise_translation else ""
     tag += "".join(f"_{k}{v}" for k, v in sets.items()) + ("_init" if a.init else "")
     tag += "_freezebn" if a.freeze_bn else ""
-    cfg = RunConfig(method="unsupervised", data=DataConfig(root=str(root), workers=0),
+    cfg = run_config(method="unsupervised", data=DataConfig(root=str(root), workers=0),
                     init=str(Path(a.init).resolve()) if a.init else None,
                     optim=OptimConfig(lr=a.lr), options=opts,
                     model=ModelConfig(freeze_bn=a.freeze_bn),

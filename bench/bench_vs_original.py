@@ -50,10 +50,11 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import torch  # noqa: E402
 from bench_train import generate  # noqa: E402  (bench/bench_train.py: the same small set)
 
-from trainer.config import OptimConfig, RunConfig, TrainConfig  # noqa: E402
+from trainer.config import OptimConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, images_to_float, load_sequences, train_loader  # noqa: E402
 from trainer.device import fast_path_default  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
+from trainer.methods import run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
 
 # The paper's command and train.py's defaults (README "Usage", util.set_arguments).
@@ -107,7 +108,7 @@ class Ours:
     """Our step as ``fit`` runs it (and as bench_train.py times it)."""
 
     def __init__(self, batch, fast: bool):
-        self.cfg = RunConfig(train=TrainConfig(batch_size=len(batch.ref), bf16=fast,
+        self.cfg = run_config(train=TrainConfig(batch_size=len(batch.ref), bf16=fast,
                                                channels_last=fast),
                              optim=OptimConfig(), options=SupervisedOptions(stabilize="off"))
         self.method = SupervisedMethod()

@@ -25,7 +25,8 @@ sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from fixtures import write_box_root, write_footage_folder  # noqa: E402, I001
 from stillbox_gen.dataset.index import open_resolution_root  # noqa: E402
-from trainer.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig  # noqa: E402
+from trainer.methods import run_config  # noqa: E402
+from trainer.config import DataConfig, ModelConfig, OptimConfig, TrainConfig  # noqa: E402
 from trainer.studies.transfer import score  # noqa: E402
 from trainer.loop import fit  # noqa: E402
 from trainer.methods.unsupervised import UnsupervisedOptions  # noqa: E402
@@ -44,7 +45,7 @@ def main() -> None:
     footage = write_footage_folder(a.out / "footage", tgt)
     tr = TrainConfig(max_steps=a.pretrain_steps, batch_size=4, val_every=10**6, ckpt_every=10**6,
                      image_every=0, device="cpu", threads=1, log_every=10)
-    pre = RunConfig(method="unsupervised", data=DataConfig(root=str(src), workers=0), train=tr,
+    pre = run_config(method="unsupervised", data=DataConfig(root=str(src), workers=0), train=tr,
                     optim=OptimConfig(lr=1e-3),
                     options=UnsupervisedOptions(supervise_depth=True, supervise_rotation=True))
     fit(pre.validate(), a.out / "pretrain")
@@ -67,7 +68,7 @@ def main() -> None:
             (ModelConfig(freeze_bn=True), OptimConfig(depthnet_lr_scale=0.1)),
     }
     for i, (name, (model, optim)) in enumerate(recipes.items()):
-        cfg = RunConfig(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
+        cfg = run_config(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
                         model=model, optim=optim,
                         train=dataclasses.replace(tr, max_steps=a.steps, seed=1),
                         init=str(a.out / "pretrain" / "last.pt")).validate()

@@ -27,11 +27,12 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trainer.config import DataConfig, ModelConfig, OptimConfig, RunConfig, TrainConfig  # noqa: E402, I001
-from trainer.data.pairs import EvalPairs, eval_loader, load_sequences  # noqa: E402
 from trainer.checkpoint import load_checkpoint  # noqa: E402
+from trainer.config import DataConfig, ModelConfig, OptimConfig, TrainConfig  # noqa: E402, I001
+from trainer.data.pairs import EvalPairs, eval_loader, load_sequences  # noqa: E402
 from trainer.eval.evaluate import evaluate  # noqa: E402
 from trainer.loop import fit  # noqa: E402
+from trainer.methods import run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedOptions  # noqa: E402
 from trainer.metrics import MetricAccumulator, scaled_metrics  # noqa: E402
 
@@ -85,7 +86,7 @@ def main() -> int:
     t0 = time.time()
     root = generate(a.out / "data", a.scenes, a.data_seed)
     t_gen = time.time() - t0
-    cfg = RunConfig(
+    cfg = run_config(
         data=DataConfig(root=str(root), workers=a.workers, val_max_pairs=256),
         model=ModelConfig(head_init_depth=a.head_init_depth,
                           batch_norm=not a.no_batch_norm),

@@ -21,7 +21,7 @@ from .dataset import index
 from .dataset.writer import atomic_write_text
 from .pipeline import scene_counts, shard_scenes
 
-CARD_FILE = "README.md"
+CARD_FILE = index.CARD_FILE
 
 FIELDS = [  # (key in metadata.json["scenes"][i], meaning, unit)
     ("imgs", "RGB file names of the scene's frames, in frame order", "-"),

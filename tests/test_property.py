@@ -23,7 +23,7 @@ from stillbox_gen.core.presets import preset_config
 from stillbox_gen.dataset.index import DatasetError, open_resolution_root
 from stillbox_gen.tools.verify import verify
 from trainer.config import ConfigError as TrainConfigError
-from trainer.config import RunConfig
+from trainer.methods import config_from_dict, run_config
 
 # 40 examples each keeps the suite fast; STILLBOX_HYPOTHESIS_EXAMPLES=2000 for a long hunt
 EXAMPLES = int(os.environ.get("STILLBOX_HYPOTHESIS_EXAMPLES", "40"))
@@ -80,10 +80,10 @@ def test_random_generator_configs_validate_or_fail_in_one_line(tmp_path, capsys,
 
 
 @SETTINGS
-@given(st.lists(st.tuples(st.sampled_from(_leaves(RunConfig().to_dict())), values),
+@given(st.lists(st.tuples(st.sampled_from(_leaves(run_config().to_dict())), values),
                 min_size=1, max_size=4))
 def test_random_run_configs_validate_or_fail_in_one_line(changes):
-    data = RunConfig().to_dict()
+    data = run_config().to_dict()
     for key, value in changes:
         section, _, name = key.partition(".")
         if name and isinstance(data.get(section), dict):
@@ -91,7 +91,7 @@ def test_random_run_configs_validate_or_fail_in_one_line(changes):
         else:
             data[section] = value
     try:
-        RunConfig.from_dict(data)
+        config_from_dict(data)
     except TrainConfigError as e:
         _one_line_error(e)
 

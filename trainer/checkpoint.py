@@ -27,6 +27,7 @@ import torch
 import torch.nn as nn
 
 from .config import RunConfig
+from .methods import config_from_dict
 
 FORMAT = 1
 _PREFIXES = ("module.", "_orig_mod.")
@@ -158,4 +159,4 @@ def load_models(state: dict[str, Any], models: dict[str, nn.Module], strict: boo
 
 def config_from_checkpoint(state: dict[str, Any]) -> RunConfig:
     """The run config saved in a checkpoint (validated; options filled, see trainer.config)."""
-    return RunConfig.from_dict(state["config"])
+    return config_from_dict(state["config"])

@@ -7,9 +7,13 @@ flags just by declaring an options dataclass (see :mod:`trainer.methods`). Field
 carry ``help`` and ``choices`` (:func:`stillbox_gen.core.dataclass_io.option`). Units are SI
 (metres, seconds, radians).
 
-``options`` is always the chosen method's options dataclass: filled with its defaults when a
-config is built without them or read from a file that has none (``null``, or a run saved
-before the field existed: :func:`_with_legacy`), never None.
+``options`` is the chosen method's options dataclass. This module knows no method: the method
+registry builds run configs (:func:`trainer.methods.run_config` fills a method's default
+options, :func:`trainer.methods.config_from_dict` reads a saved config with its method's
+options class, defaults where a file has none: ``null``, or a run saved before the field
+existed, :func:`_with_legacy`), so building or reading a config loads no method module and no
+torch until a method is asked for. A config whose options were never resolved fails
+:meth:`RunConfig.validate` with one line.
 
 One validation pass, whatever the source (``RUN/config.json``, a checkpoint, flags):
 :meth:`RunConfig.validate` checks every field's type (an ``int`` field holds an int, a
@@ -30,10 +34,13 @@ from stillbox_gen.core.coerce import short
 from stillbox_gen.core.dataclass_io import check_types, from_dict, option, to_dict
 
 from .errors import ConfigError
-from .methods import DEFAULT_METHOD, options_class
 
-__all__ = ["NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig", "OptimConfig",
-           "RunConfig", "TrainConfig"]
+__all__ = ["DEFAULT_METHOD", "NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig",
+           "OptimConfig", "RunConfig", "TrainConfig"]
+
+#: What a run config without a ``method`` key, and ``fit`` without ``--method``, train (the
+#: registry, :data:`trainer.methods.METHODS`, lists the methods and checks this is one).
+DEFAULT_METHOD = "supervised"
 
 #: DepthNet's nominal displacement between its two input frames, metres (docs/conventions.md).
 NOMINAL_DISPLACEMENT = 0.3
@@ -155,8 +162,8 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Everything a run needs. ``options``: the method's own frozen dataclass (None on
-    construction = its defaults; see the module docstring)."""
+    """Everything a run needs. ``options``: the method's own frozen dataclass; build with
+    :func:`trainer.methods.run_config` (which fills its defaults), see the module docstring."""
 
     method: str = DEFAULT_METHOD
     data: DataConfig = field(default_factory=DataConfig)
@@ -167,14 +174,6 @@ class RunConfig:
     init: str | None = None  # checkpoint whose weights initialise the models (--init)
 
     SECTIONS = ("data", "model", "optim", "train")
-
-    def __post_init__(self):
-        cls = options_class(self.method)  # ConfigError for an unknown method
-        if self.options is None:
-            object.__setattr__(self, "options", cls())
-        elif not isinstance(self.options, cls):
-            raise ConfigError(f"options of method {self.method!r} must be {cls.__name__}, got "
-                              f"{type(self.options).__name__}")
 
     def to_dict(self) -> dict[str, Any]:
         d = {"method": self.method, "init": self.init}
@@ -187,13 +186,14 @@ class RunConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True) + "\n"
 
     @staticmethod
-    def from_dict(data: dict[str, Any]) -> RunConfig:
+    def from_dict(data: dict[str, Any], opts_cls: type) -> RunConfig:
+        """The config in ``data`` (a run's ``config.json``) with its method's options read as
+        ``opts_cls``; :func:`trainer.methods.config_from_dict` picks that class."""
         if not isinstance(data, dict):
             raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
         method = data.get("method", DEFAULT_METHOD)
         if not isinstance(method, str) or not isinstance(data.get("init"), (str, type(None))):
             raise ConfigError("run config: method and init must be strings")
-        opts_cls = options_class(method)
         opts = data.get("options")
         if not isinstance(opts, (dict, type(None))):
             raise ConfigError(f"run config: options must be a JSON object, got {short(opts)}")
@@ -212,6 +212,9 @@ class RunConfig:
         return dataclasses.replace(self, **sections)
 
     def validate(self) -> RunConfig:
+        if self.options is None:
+            raise ConfigError(f"run config of method {self.method!r}: options unresolved (build "
+                              "it with trainer.methods.run_config or config_from_dict)")
         for name in self.SECTIONS:
             check_types(getattr(self, name), name, ConfigError)
         check_types(self.options, "options", ConfigError)

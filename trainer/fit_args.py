@@ -29,7 +29,7 @@ from .config import ConfigError, DataConfig, ModelConfig, OptimConfig, RunConfig
 from .data.pairs import load_sequences
 from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
-from .methods import DEFAULT_METHOD, METHODS, options_class
+from .methods import DEFAULT_METHOD, METHODS, config_from_dict, options_class, run_config
 
 PROG = "stillbox-train"
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
@@ -96,13 +96,13 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                          f"{run_dir} with its own config.json: give one of them")
     source = saved if resume else (Path(known.config) if known.config else None)
     if source is not None:
-        base = RunConfig.from_dict(read_json_object(source, "the run config", ConfigError))
+        base = config_from_dict(read_json_object(source, "the run config", ConfigError))
         if known.method and known.method != base.method:
             what = f"{run_dir} is a {base.method} run" if resume else \
                 f"{source} is a {base.method} config"
             raise UsageError(f"--method {known.method} but {what}")
     else:
-        base = RunConfig(method=known.method or DEFAULT_METHOD)
+        base = run_config(method=known.method or DEFAULT_METHOD)
     args = fit_parser(base.method).parse_args(argv)
     cfg = base
     for title, cls in SECTIONS.items():

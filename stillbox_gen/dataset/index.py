@@ -41,6 +41,7 @@ from .decode import DatasetError, first_line, load_depth, load_image
 
 METADATA_FILE = "metadata.json"
 DATASET_FILE = "dataset.json"
+CARD_FILE = "README.md"  # the dataset card (stillbox_gen.card), in the dataset root
 SPLITS = ("train", "val", "test")
 
 

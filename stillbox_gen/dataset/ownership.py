@@ -26,8 +26,7 @@ import re
 import shutil
 from pathlib import Path
 
-from ..card import CARD_FILE
-from .index import DATASET_FILE, METADATA_FILE, SPLITS
+from .index import CARD_FILE, DATASET_FILE, METADATA_FILE, SPLITS
 from .writer import STATE_DIR
 
 CARD_TITLE = "# stillbox dataset"  # the first line of every card stillbox_gen.card writes

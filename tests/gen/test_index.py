@@ -112,3 +112,13 @@ def test_reader_errors(tmp_path):
         open_resolution_root(tmp_path)
     with pytest.raises(DatasetError, match="not a directory"):
         open_resolution_root(tmp_path / "missing")
+
+
+def test_the_old_reader_path_still_imports():
+    """Dataset cards written before the rooms say ``from stillbox_gen.index import
+    open_resolution_root``: the old path gives the same objects as the new one."""
+    import stillbox_gen.dataset.index as new
+    import stillbox_gen.index as old
+
+    assert old.open_resolution_root is new.open_resolution_root
+    assert old.DatasetError is new.DatasetError

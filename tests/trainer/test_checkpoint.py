@@ -14,7 +14,7 @@ from trainer.checkpoint import (
     load_models,
     save_checkpoint,
 )
-from trainer.config import RunConfig
+from trainer.methods import run_config
 from trainer.methods.supervised import SupervisedOptions
 from trainer.models import DepthNet
 
@@ -35,7 +35,7 @@ def _out(net, x):
 
 
 def test_round_trip_identical_outputs(tmp_path, trained_net):
-    cfg = RunConfig(options=SupervisedOptions(stabilize=True))
+    cfg = run_config(options=SupervisedOptions(stabilize=True))
     path = tmp_path / "c.pt"
     save_checkpoint(path, cfg=cfg, models={"depthnet": nn.DataParallel(trained_net)}, step=7)
     state = load_checkpoint(path)

@@ -7,26 +7,27 @@ import json
 import pytest
 
 from stillbox_gen.boundary import UsageError
-from trainer.config import ConfigError, RunConfig
+from trainer.config import ConfigError
 from trainer.fit_args import build_fit_config
+from trainer.methods import config_from_dict, run_config
 from trainer.methods.supervised import SupervisedOptions
 
 
 def test_json_round_trip():
-    cfg = RunConfig(options=SupervisedOptions(stabilize=True, loss_weights=(1, 0, 0, 0, 0)))
-    back = RunConfig.from_dict(json.loads(cfg.to_json()))
+    cfg = run_config(options=SupervisedOptions(stabilize=True, loss_weights=(1, 0, 0, 0, 0)))
+    back = config_from_dict(json.loads(cfg.to_json()))
     assert back == cfg and isinstance(back.options.loss_weights, tuple)
     with pytest.raises(ConfigError, match="unknown config key"):
-        RunConfig.from_dict({**cfg.to_dict(), "train": {"max_stepz": 3}})
+        config_from_dict({**cfg.to_dict(), "train": {"max_stepz": 3}})
 
 
 def test_configs_saved_before_a_field_existed_keep_what_they_ran_with():
-    saved = RunConfig(options=SupervisedOptions(loss="log_l1")).to_dict()
+    saved = run_config(options=SupervisedOptions(loss="log_l1")).to_dict()
     del saved["options"]["loss"]  # a run saved before --loss existed trained with L1
-    assert RunConfig.from_dict(saved).options.loss == "l1"
-    assert RunConfig.from_dict({"method": "supervised"}).options == SupervisedOptions()
-    explicit = RunConfig(options=SupervisedOptions(loss="log_l1")).to_dict()
-    assert RunConfig.from_dict(explicit).options.loss == "log_l1"
+    assert config_from_dict(saved).options.loss == "l1"
+    assert config_from_dict({"method": "supervised"}).options == SupervisedOptions()
+    explicit = run_config(options=SupervisedOptions(loss="log_l1")).to_dict()
+    assert config_from_dict(explicit).options.loss == "log_l1"
 
 
 def test_flags_map_to_fields(fake_root, tmp_path):
@@ -45,7 +46,7 @@ def test_flags_map_to_fields(fake_root, tmp_path):
 def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):
     run = tmp_path / "r"
     run.mkdir()
-    saved = RunConfig(options=SupervisedOptions(flips=False))
+    saved = run_config(options=SupervisedOptions(flips=False))
     saved = saved.replace(data=saved.data.__class__(root=str(fake_root), frame_shift=2))
     (run / "config.json").write_text(saved.to_json())
     cfg, _, resume = build_fit_config(["--out", str(run), "--resume", "--max-steps", "9"])
@@ -61,7 +62,7 @@ def test_fast_path_auto_by_default_fp32_flag_and_old_configs_keep_fp32(fake_root
     out = ["--data", str(fake_root), "--out", str(tmp_path / "r")]
     cfg, _, _ = build_fit_config(out)
     assert (cfg.train.bf16, cfg.train.channels_last) == (None, None)  # auto
-    assert RunConfig.from_dict(json.loads(cfg.to_json())) == cfg  # null round-trips
+    assert config_from_dict(json.loads(cfg.to_json())) == cfg  # null round-trips
     auto = resolve_fast_path(cfg.train, torch.device("cpu"))
     assert auto.bf16 is auto.channels_last is cpu_has_native_bf16() is \
         fast_path_default(torch.device("cpu"))
@@ -73,12 +74,12 @@ def test_fast_path_auto_by_default_fp32_flag_and_old_configs_keep_fp32(fake_root
     with pytest.raises(UsageError, match="--fp32"):
         build_fit_config([*out, "--fp32", "--bf16"])
     # a config saved before "auto" existed has no such keys: it meant fp32
-    old = RunConfig().to_dict()
+    old = run_config().to_dict()
     del old["train"]["bf16"], old["train"]["channels_last"]
-    assert (RunConfig.from_dict(old).train.bf16, RunConfig.from_dict(old).train.channels_last) \
+    assert (config_from_dict(old).train.bf16, config_from_dict(old).train.channels_last) \
         == (False, False)
     (tmp_path / "old.json").write_text(json.dumps(old))
     cfg, _, _ = build_fit_config([*out, "--config", str(tmp_path / "old.json")])
     assert cfg.train.bf16 is False
     with pytest.raises(ConfigError, match="bf16"):
-        RunConfig.from_dict({**RunConfig().to_dict(), "train": {"bf16": "maybe"}})
+        config_from_dict({**run_config().to_dict(), "train": {"bf16": "maybe"}})

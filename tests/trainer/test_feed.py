@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from trainer.cli import main
-from trainer.config import RunConfig
 from trainer.feed import DISK_WORKERS, FeedCosts, choose_workers, explain, usable_cores
+from trainer.methods import config_from_dict, run_config
 
 
 @pytest.mark.parametrize("costs,workers", [
@@ -55,11 +55,11 @@ def test_usable_cores_is_the_affinity():
 
 def test_workers_auto_in_a_run_config():
     """Unset / null / "auto" is auto; an integer is kept."""
-    assert RunConfig().data.workers is None
-    d = RunConfig().to_dict()
+    assert run_config().data.workers is None
+    d = run_config().to_dict()
     for value, expected in ((None, None), ("auto", None), (3, 3)):
         d["data"]["workers"] = value
-        assert RunConfig.from_dict(d).data.workers == expected
+        assert config_from_dict(d).data.workers == expected
 
 
 STREAM = ("stream:tiny:resolution=64,val_scenes=2,chunk_scenes=2,renderer=fake,"

@@ -11,9 +11,9 @@ import torch
 
 from trainer.checkpoint import load_checkpoint
 from trainer.cli import main
-from trainer.config import RunConfig
 from trainer.data.pairs import TrainPairs, batch_to, load_sequences
 from trainer.loop import build_optimizer
+from trainer.methods import config_from_dict, run_config
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions
 
 FAST = ["--batch-size", "2", "--workers", "0", "--val-max-pairs", "4", "--log-every", "1",
@@ -32,7 +32,7 @@ def tiny_run(tiny_root, tmp_path_factory):
 def test_few_steps_decrease_the_loss(tiny_root, head_init_depth, loss):
     from trainer.config import ModelConfig
 
-    cfg = RunConfig(model=ModelConfig(head_init_depth=head_init_depth),
+    cfg = run_config(model=ModelConfig(head_init_depth=head_init_depth),
                     options=SupervisedOptions(loss=loss))
     method = SupervisedMethod()
     torch.manual_seed(0)
@@ -57,11 +57,11 @@ def test_run_folder(tiny_run):
     for name in ("config.json", "last.pt", "best.pt", "metrics.csv"):
         assert (tiny_run / name).is_file(), name
     assert list((tiny_run / "tb").glob("events.*"))
-    cfg = RunConfig.from_dict(json.loads((tiny_run / "config.json").read_text()))
+    cfg = config_from_dict(json.loads((tiny_run / "config.json").read_text()))
     assert cfg.train.max_steps == 3 and cfg.train.batch_size == 2
     state = load_checkpoint(tiny_run / "last.pt")
     assert state["step"] == 3 and set(state["models"]) == {"depthnet"}
-    assert RunConfig.from_dict(state["config"]) == cfg
+    assert config_from_dict(state["config"]) == cfg
     rows = (tiny_run / "metrics.csv").read_text().splitlines()
     assert rows[0] == "step,tag,value,wall_time"
     tags = {r.split(",")[1] for r in rows[1:]}
@@ -184,7 +184,7 @@ def test_validation_runs_without_autograd_and_restores_train_mode():
             return {"x": torch.ones(2)}
 
     net = torch.nn.Linear(2, 2).train()
-    res, _ = validate(Probe(), {"net": net}, [torch.zeros(1)], RunConfig(),
+    res, _ = validate(Probe(), {"net": net}, [torch.zeros(1)], run_config(),
                       torch.device("cpu"))
     assert seen == [(False, False)] and res == {"x": 1.0}
     assert net.training

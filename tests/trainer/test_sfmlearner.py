@@ -16,10 +16,10 @@ from torch.utils.data import DataLoader
 from tests.fixtures import write_box_root
 from trainer.checkpoint import save_checkpoint
 from trainer.cli import main as cli_main
-from trainer.config import DataConfig, RunConfig
+from trainer.config import DataConfig
 from trainer.eval.bootstrap import bootstrap_ci, overlaps
 from trainer.loop import build_optimizer
-from trainer.methods import get_method
+from trainer.methods import get_method, run_config
 from trainer.methods.sfmlearner import SfMLearnerOptions, poses_to_window, predictor
 from trainer.metrics import scaled_metrics
 from trainer.models.dispnet import DispNet
@@ -33,7 +33,7 @@ def box_root(tmp_path_factory):
 
 
 def _cfg(root, **opts):
-    return RunConfig(method="sfmlearner", data=DataConfig(root=str(root), workers=0),
+    return run_config(method="sfmlearner", data=DataConfig(root=str(root), workers=0),
                      options=SfMLearnerOptions(**opts)).validate()
 
 
@@ -208,7 +208,7 @@ def test_bootstrap_interval_covers_the_mean_and_shrinks_with_scenes():
 def test_study_compare_tiny_budget_writes_everything_and_reuses_runs(box_root, tmp_path,
                                                                      capsys, one_thread):
     """One row given (a random supervised DepthNet), one trained (SfMLearner, 1 step)."""
-    cfg = RunConfig(method="supervised", options=get_method("supervised").options_class())
+    cfg = run_config(method="supervised", options=get_method("supervised").options_class())
     torch.manual_seed(0)
     save_checkpoint(tmp_path / "dn.pt", cfg=cfg, step=0,
                     models=get_method("supervised").build_models(cfg))

@@ -17,7 +17,7 @@ from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.dataset.index import Dataset
 from stillbox_gen.stream import worker_context
-from trainer.config import ConfigError, DataConfig, RunConfig, TrainConfig
+from trainer.config import ConfigError, DataConfig, TrainConfig
 from trainer.data.pairs import TrainPairs
 from trainer.data.stream import SceneStream, render_scenes
 from trainer.data.streaming import (
@@ -27,6 +27,7 @@ from trainer.data.streaming import (
     sequence_windows,
     train_datasets,
 )
+from trainer.methods import run_config
 
 SMALL = ["--preset", "tiny", "--scenes", "3", "--frames", "4", "--scenes-per-shard", "3",
          "--resolutions", "32", "--seed", "5", "--set", "output.split_fractions=1,0,0"]
@@ -164,7 +165,7 @@ def test_few_training_steps_from_a_stream(tmp_path, method, workers):
         opts = dataclasses.replace(opts, num_scales=1)  # one warp scale: a faster step
     root = (f"stream:tiny:resolution=64,val_scenes=2,chunk_scenes=2,renderer={renderer},"
             "trajectory.num_frames=4")
-    cfg = RunConfig(method=method, options=opts,
+    cfg = run_config(method=method, options=opts,
                     data=DataConfig(root=root, workers=workers, frame_shift=1),
                     train=TrainConfig(max_steps=2, batch_size=2, val_every=2, log_every=1,
                                       image_every=0, device="cpu")).validate()

@@ -16,8 +16,8 @@ from PIL import Image
 from stillbox_gen.dataset.index import open_resolution_root
 from trainer.checkpoint import save_checkpoint
 from trainer.cli import main as cli_main
-from trainer.config import ConfigError, RunConfig
-from trainer.methods import get_method
+from trainer.config import ConfigError
+from trainer.methods import get_method, run_config
 from trainer.metrics import METRIC_NAMES
 from trainer.studies.rotation import main as study_main
 
@@ -33,7 +33,7 @@ def checkpoints(tmp_path_factory):
     paths = {}
     for name in ("supervised", "unsupervised"):
         method = get_method(name)
-        cfg = RunConfig(method=name, options=method.options_class())
+        cfg = run_config(method=name, options=method.options_class())
         torch.manual_seed(0)
         save_checkpoint(d / f"{name}.pt", cfg=cfg, models=method.build_models(cfg), step=0)
         paths[name] = d / f"{name}.pt"

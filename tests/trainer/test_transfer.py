@@ -17,7 +17,7 @@ from trainer.data.pairs import normalized_target
 from trainer.finetune import init_models
 from trainer.fit_args import build_fit_config
 from trainer.loop import fit
-from trainer.methods import get_method
+from trainer.methods import get_method, run_config
 from trainer.methods.depth_supervision import nominal_depth_target
 from trainer.methods.unsupervised import UnsupervisedMethod, UnsupervisedOptions
 
@@ -32,7 +32,7 @@ def box32(tmp_path_factory):
 
 
 def _do_cfg(root, **train) -> RunConfig:
-    return RunConfig(method="unsupervised", data=DataConfig(root=str(root), workers=0),
+    return run_config(method="unsupervised", data=DataConfig(root=str(root), workers=0),
                      train=dataclasses.replace(TR, **train),
                      options=UnsupervisedOptions(supervise_depth=True,
                                                  supervise_rotation=True)).validate()
@@ -69,7 +69,7 @@ def test_stabilize_flags_and_auto_resolution(fake_root, fake_rot_root):
 
 
 def test_fit_saves_the_resolved_stabilize(fake_rot_root, tmp_path, capsys):
-    cfg = RunConfig(data=DataConfig(root=str(fake_rot_root), workers=0, val_max_pairs=2),
+    cfg = run_config(data=DataConfig(root=str(fake_rot_root), workers=0, val_max_pairs=2),
                     train=dataclasses.replace(TR, max_steps=0)).validate()
     fit(cfg, tmp_path / "r")  # no step: config.json is written before training
     saved = json.loads((tmp_path / "r" / "config.json").read_text())
@@ -130,7 +130,7 @@ def test_init_from_a_do_checkpoint_restores_both_networks_exactly(do_ckpt, box32
 
 def test_warmup_keeps_depthnet_exactly_and_trains_posenet(do_ckpt, box32, tmp_path):
     footage = write_footage_folder(tmp_path / "f", box32)
-    cfg = RunConfig(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
+    cfg = run_config(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
                     model=ModelConfig(freeze_bn=True), optim=OptimConfig(warmup_posenet=2),
                     train=TR, init=str(do_ckpt)).validate()
     fit(cfg, tmp_path / "ft")
@@ -164,7 +164,7 @@ def test_first_fine_tune_steps_keep_the_pretrained_depth(do_ckpt, tmp_path):
     target = write_box_root(tmp_path / "t" / "32", n_scenes=3, size=32, seed=5, rotation=0.2)
     footage = write_footage_folder(tmp_path / "f", target)
     start = _val_abs_rel(do_ckpt, target)
-    cfg = RunConfig(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
+    cfg = run_config(method="unsupervised", data=DataConfig(root=str(footage), workers=0),
                     model=ModelConfig(freeze_bn=True),
                     optim=OptimConfig(warmup_posenet=2, depthnet_lr_scale=0.1),
                     train=dataclasses.replace(TR, max_steps=6, batch_size=4),
@@ -182,14 +182,14 @@ def test_first_fine_tune_steps_keep_the_pretrained_depth(do_ckpt, tmp_path):
 def test_depthnet_lr_scale_makes_two_groups():
     from trainer.finetune import param_groups
 
-    models = UnsupervisedMethod().build_models(RunConfig(method="unsupervised"))
+    models = UnsupervisedMethod().build_models(run_config(method="unsupervised"))
     flat = param_groups(models, OptimConfig())
     groups = param_groups(models, OptimConfig(lr=1e-3, depthnet_lr_scale=0.1))
     assert isinstance(flat, list) and not isinstance(flat[0], dict)
     assert [g["lr"] for g in groups] == pytest.approx([1e-4, 1e-3])
     assert len(groups[0]["params"]) == len(list(models["depthnet"].parameters()))
     with pytest.raises(ConfigError, match="warmup_posenet"):
-        RunConfig(optim=OptimConfig(warmup_posenet=-1)).validate()
+        run_config(optim=OptimConfig(warmup_posenet=-1)).validate()
 
 
 # ----------------------------------------------------------------------------- study transfer

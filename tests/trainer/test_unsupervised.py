@@ -13,10 +13,11 @@ from fixtures import write_box_root
 from torch.utils.data import DataLoader
 
 from trainer import geometry as G
-from trainer.config import DataConfig, OptimConfig, RunConfig, TrainConfig
+from trainer.config import DataConfig, OptimConfig, TrainConfig
 from trainer.data.pairs import images_to_float
 from trainer.data.sequences import StillboxSequences
 from trainer.geometry import gt_relative_poses
+from trainer.methods import run_config
 from trainer.methods.photometric import photometric_loss
 from trainer.methods.unsupervised import (
     UnsupervisedMethod,
@@ -111,7 +112,7 @@ def test_posenet_convention_compensation_matches_ground_truth():
 
 
 def _cfg(root, **opts):
-    return RunConfig(method="unsupervised", data=DataConfig(root=str(root), workers=0),
+    return run_config(method="unsupervised", data=DataConfig(root=str(root), workers=0),
                      options=UnsupervisedOptions(**opts)).validate()
 
 
@@ -254,7 +255,7 @@ def test_supervised_init_then_fine_tune_on_a_footage_folder(tiny_root, tmp_path)
 
     tr = TrainConfig(max_steps=1, batch_size=2, val_every=5, ckpt_every=1, image_every=0,
                      device="cpu", threads=1)
-    sup = RunConfig(method="supervised", data=DataConfig(root=str(tiny_root), workers=0,
+    sup = run_config(method="supervised", data=DataConfig(root=str(tiny_root), workers=0,
                                                          val_max_pairs=4),
                     train=dataclasses.replace(tr, seed=1)).validate()  # not the ft run's init
     fit(sup, tmp_path / "sup")

@@ -56,22 +56,21 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
+from ..config import DEFAULT_METHOD, RunConfig
 from ..errors import ConfigError
 
-if TYPE_CHECKING:  # annotations only: importing these here would make circles
+if TYPE_CHECKING:  # annotations only: the registry loads no torch until a method is asked for
     import numpy as np
     import torch
     import torch.nn as nn
 
-    from ..config import RunConfig
 
 METHODS: dict[str, str] = {
     "supervised": "trainer.methods.supervised:SupervisedMethod",
     "unsupervised": "trainer.methods.unsupervised:UnsupervisedMethod",
     "sfmlearner": "trainer.methods.sfmlearner:SfMLearnerMethod",
 }
-#: what a run config without a ``method`` key, and ``fit`` without ``--method``, train
-DEFAULT_METHOD = "supervised"
+assert DEFAULT_METHOD in METHODS  # the config's default names a registered method
 
 
 #: How an evaluation window's depth is predicted (``EvalModels.predict``'s ``mode``):
@@ -177,3 +176,27 @@ def get_method(name: str) -> Method:
 def options_class(name: str) -> type:
     """The options dataclass of method ``name`` (see :func:`method_class`)."""
     return method_class(name).options_class
+
+
+def run_config(method: str = DEFAULT_METHOD, options: Any = None, **sections: Any) -> RunConfig:
+    """A :class:`trainer.config.RunConfig` of ``method`` (ConfigError if unknown): ``options``
+    None = the method's defaults, else an instance of its ``options_class``; ``sections``:
+    ``data``, ``model``, ``optim``, ``train``, ``init`` as RunConfig takes them."""
+    cls = options_class(method)
+    if options is None:
+        options = cls()
+    elif not isinstance(options, cls):
+        raise ConfigError(f"options of method {method!r} must be {cls.__name__}, got "
+                          f"{type(options).__name__}")
+    return RunConfig(method=method, options=options, **sections)
+
+
+def config_from_dict(data: Any) -> RunConfig:
+    """A saved run config (``RUN/config.json``, a checkpoint's ``config``), validated, its
+    options read with its method's options class (ConfigError with one line on bad input)."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"a run config must be a JSON object, got {type(data).__name__}")
+    method = data.get("method", DEFAULT_METHOD)
+    if not isinstance(method, str):
+        raise ConfigError("run config: method and init must be strings")
+    return RunConfig.from_dict(data, options_class(method))
