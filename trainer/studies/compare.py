@@ -43,7 +43,7 @@ from ..errors import ConfigError
 from ..eval.evaluate import load_for_eval, write_json
 from ..fit_args import build_fit_config
 from ..metrics import SCALES
-from .rotation import generate, study_set_config
+from .common import generate, study_set_config
 
 
 @dataclass(frozen=True)

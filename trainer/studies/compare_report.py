@@ -14,7 +14,7 @@ from typing import Any
 from ..eval.bootstrap import overlap_summary
 from ..eval.evaluate import write_json
 from ..metrics import METRIC_NAMES
-from .rotation_report import row_value, write_csv
+from .common import row_value, write_csv
 
 PAPER_METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")

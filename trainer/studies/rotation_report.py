@@ -7,15 +7,14 @@ Rows are flat dicts, one per (checkpoint, stabilisation, level, scale), with eve
 
 from __future__ import annotations
 
-import csv
 import math
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ..eval.bootstrap import overlap_summary
 from ..eval.evaluate import write_json
 from ..metrics import METRIC_LABELS, METRIC_NAMES
+from .common import write_csv
 
 CSV_COLUMNS = ("checkpoint", "method", "train_level", "stabilization", "level", "level_deg_s",
                "scale", "pairs", "pair_gap", "images", "skipped_images", *METRIC_NAMES,
@@ -30,43 +29,9 @@ _STYLES = {"unstabilized": "-", "gt_stabilized": "--", "posenet_stabilized": ":"
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
     write_json(out / "results.json", results)
-    write_csv(out / "results.csv", rows)
+    write_csv(out / "results.csv", rows, CSV_COLUMNS)
     plot(out / PLOT_FILE, rows)
     (out / "report.md").write_text(report_markdown(results, rows))
-
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return "nan" if not math.isfinite(v) else repr(v)  # full precision: reproducible
-    return str(v)
-
-
-def row_value(row: dict[str, Any], column: str) -> Any:
-    """A CSV cell: the row's own key, else its ``ci95`` interval end (:func:`_ci`)."""
-    return row.get(column, _ci(row, column))
-
-
-def write_csv(path: Path, rows: list[dict[str, Any]],
-              columns: tuple[str, ...] = CSV_COLUMNS,
-              value: Callable[[dict[str, Any], str], Any] = row_value) -> None:
-    """``rows`` as ``columns``, one line each, floats at full precision (:func:`_fmt`); the
-    one CSV writer of the studies (rotation, compare, transfer)."""
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for r in rows:
-            w.writerow([_fmt(value(r, c)) for c in columns])
-
-
-def _ci(row: dict[str, Any], column: str) -> float | None:
-    """``abs_rel_ci95_lo`` -> ``row["ci95"]["abs_rel"][0]`` (None when absent)."""
-    key, sep, end = column.rpartition("_ci95_")
-    ci = row.get("ci95") or {}
-    if not sep or key not in ci:
-        return None
-    return ci[key][0 if end == "lo" else 1]
 
 
 def _series(rows, scale: str):

@@ -22,7 +22,7 @@ the unsupervised method, so they differ only in where they start and what superv
 - ``s_t_o``: the same with orientation supervision (``--supervise-rotation``, the IMU);
 - ``t``, ``t_o``: the same two trainings on T from random weights.
 
-Scoring: on the held-out target test scenes, per scene, by :func:`trainer.studies.rotation.
+Scoring: on the held-out target test scenes, per scene, by :func:`trainer.studies.common.
 evaluate_model` (every non-middle frame of each 3-frame window as the reference; metrics by
 :func:`trainer.metrics.scaled_metrics` under GT median and pose scale). A row is scored with
 the stabilisation it would have when deployed: PoseNet's rotation without O, the IMU's (GT)
@@ -207,7 +207,7 @@ def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dic
     from ..device import resolve_device
     from ..eval.windows import evaluate_windows
     from ..metrics import SCALES
-    from .rotation import load_model
+    from .common import load_model
 
     device = resolve_device(a.device)
     m = load_model(spec, device, None)

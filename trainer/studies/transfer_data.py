@@ -76,7 +76,7 @@ def write_target_textures(folder: Path, count: int = 10, first_seed: int = 1000)
 
 def generate(cfg: GeneratorConfig, out: Path, a: argparse.Namespace, res: int) -> Path:
     """Generate (or reuse) ``cfg`` into ``out``; returns the resolution root."""
-    from .rotation import generate as generate_set
+    from .common import generate as generate_set
 
     ns = argparse.Namespace(gen_workers=a.gen_workers, renderer=a.renderer, resolution=res)
     return generate_set(cfg, out, ns)

@@ -11,7 +11,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .rotation_report import write_csv, write_json
+from ..eval.evaluate import write_json
+from .common import write_csv
 
 PLOT_FILE = "transfer_curves.png"
 COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
