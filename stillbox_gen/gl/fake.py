@@ -5,7 +5,8 @@ Nothing here imports OpenGL. :class:`FakeRenderer` implements the
 builds a Still Box-like scene (inward-facing box walls + textured primitives, merged into one
 mesh per texture id, world frame, metres) with the same fields as
 ``stillbox_gen.world.meshes.MeshData``, independently of ``stillbox_gen.world.meshes`` so
-that render tests do not depend on the mesh builder.
+that render tests do not depend on the mesh builder: each kind's shape is its record's
+``fake_shape`` (``stillbox_gen.world.primitives``, built with trimesh's own primitives).
 """
 
 from __future__ import annotations
@@ -105,18 +106,10 @@ def _box_walls(extents: np.ndarray, texture_scale: float) -> SimpleMesh:
 
 
 def _primitive(kind: str, size: float, rng: np.random.Generator):
-    import trimesh
+    """The kind's independent trimesh shape (``PrimitiveKind.fake_shape``), about ``size`` m."""
+    from ..world.primitives import KINDS
 
-    if kind == "cube":
-        m = trimesh.creation.box(extents=size * rng.uniform(0.5, 1.0, size=3))
-    elif kind == "sphere":
-        m = trimesh.creation.uv_sphere(radius=size / 2, count=[48, 24])
-    elif kind == "cone":
-        m = trimesh.creation.cone(radius=size / 2, height=size, sections=48)
-        m.apply_translation([0, 0, -size / 2])
-    else:
-        m = trimesh.creation.torus(size * 0.35, size * 0.15, major_sections=48, minor_sections=24)
-    return m
+    return KINDS[kind].fake_shape(size, rng)
 
 
 def _mesh_from_trimesh(m, uv_scale: float) -> SimpleMesh:
@@ -152,8 +145,9 @@ def synthetic_meshes(
 ) -> dict[str, SimpleMesh]:
     """A Still Box-like scene around the origin: ``{texture_id: mesh}``, world frame, metres.
 
-    Primitives (cube/sphere/cone/torus, size 0.5-6 m) are placed mostly in front of the camera
-    (+z), at least ``clearance`` metres from the origin, randomly rotated, inside the box.
+    Primitives (the kinds of ``world.primitives.KINDS`` with a ``fake_shape``, in turn: cube,
+    sphere, cone, torus; size 0.5-6 m) are placed mostly in front of the camera (+z), at least
+    ``clearance`` metres from the origin, randomly rotated, inside the box.
     Texture ids are ``"test:<k>"``; walls use ``test:0`` .. ``test:2``.
     """
     ext = np.asarray(box_extents, dtype=np.float64)
@@ -165,9 +159,11 @@ def synthetic_meshes(
         groups.setdefault(f"test:{k % num_textures}", []).append(
             SimpleMesh(walls.positions[sel], walls.uv[sel], fsel, walls.normals[sel])
         )
-    kinds = ("cube", "sphere", "cone", "torus")
+    from ..world.primitives import KINDS
+
+    kinds = [name for name, rec in KINDS.items() if rec.fake_shape is not None]
     for i in range(num_primitives):
-        kind = kinds[i % 4]
+        kind = kinds[i % len(kinds)]
         size = float(np.exp(rng.uniform(np.log(0.5), np.log(6.0))))
         m = _primitive(kind, size, rng)
         m.apply_transform(_pose(rng, ext, size, clearance))

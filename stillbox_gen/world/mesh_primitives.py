@@ -3,6 +3,7 @@
 Conventions (docs/conventions.md, "Scene description"): object frames are centred on the
 primitive; cone/cylinder axis +z spanning ``z in [-h/2, h/2]`` (cone apex at +h/2); the torus
 lies in the object xy-plane around +z. Every vertex lies exactly on the analytic surface.
+Which builder serves which kind (and with which parameters): :mod:`stillbox_gen.world.primitives`.
 
 Texture mapping rules, so textures neither mirror nor smear (texel aspect stays near 1:1):
 
@@ -381,24 +382,3 @@ def torus_mesh(major_radius: float, minor_radius: float, n_major: int, n_minor: 
     pos[..., :2] = (R + r * cp)[:, None, None] * cts  # (distance from the axis) (cos, sin)
     pos[..., 2] = (r * sp)[:, None]
     return MeshData(pos.reshape(-1, 3), _torus_uv(k_axis, k_tube, n_major, n_minor), faces, nrm)
-
-
-def primitive_mesh(kind: str, params: dict, segments: tuple[int, ...] = ()) -> MeshData:
-    """The mesh of one primitive in its OBJECT frame (metres), per docs/conventions.md.
-
-    cube ``{"extents": [a, b, c]}`` (segments ignored); sphere ``{"radius"}``, segments
-    ``(n_lon, n_lat)``; cone / cylinder ``{"radius", "height"}``, segments ``(n,)``; torus
-    ``{"major_radius", "minor_radius"}``, segments ``(n_major, n_minor)``.
-    """
-    if kind == "cube":
-        return cube_mesh(params["extents"])
-    if kind == "sphere":
-        return sphere_mesh(params["radius"], *_segments(kind, segments, 2))
-    if kind == "cylinder":
-        return cylinder_mesh(params["radius"], params["height"], *_segments(kind, segments, 1))
-    if kind == "cone":
-        return cone_mesh(params["radius"], params["height"], *_segments(kind, segments, 1))
-    if kind == "torus":
-        return torus_mesh(params["major_radius"], params["minor_radius"],
-                          *_segments(kind, segments, 2))
-    raise ValueError(f"unknown primitive kind {kind!r}")

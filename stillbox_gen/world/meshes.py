@@ -1,8 +1,9 @@
 """A scene's meshes in the world frame: walls and primitives, merged per texture (pure numpy).
 
 The primitives in their object frames, :class:`MeshData` and the texture mapping rules are in
-:mod:`stillbox_gen.world.mesh_primitives` (re-exported here: ``from stillbox_gen.world.meshes import
-MeshData, primitive_mesh, ...`` keeps working).
+:mod:`stillbox_gen.world.mesh_primitives`, the choice of builder per kind in
+:mod:`stillbox_gen.world.primitives` (both re-exported here: ``from stillbox_gen.world.meshes
+import MeshData, primitive_mesh, ...`` keeps working).
 
 Speed without changing a bit: a scene is transformed in one pass over scene-wide float64 arrays
 (one cast, one renormalisation, one lighting call; each texture group's mesh is a view of
@@ -30,11 +31,11 @@ from .mesh_primitives import (  # noqa: F401  (re-exported: the mesh API lives h
     cone_mesh,
     cube_mesh,
     cylinder_mesh,
-    primitive_mesh,
     sphere_mesh,
     torus_mesh,
     torus_repeats,
 )
+from .primitives import primitive_mesh
 
 _IDENTITY = np.eye(4)
 _WALL_FACES_IDX = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)  # one wall's 2 triangles

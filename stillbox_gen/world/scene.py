@@ -36,10 +36,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..core.config import PRIMITIVE_KINDS, SceneConfig
+from ..core.config import SceneConfig
 from .geometry import make_transform, random_rotation
+from .primitives import (  # noqa: F401  (HEIGHT/TORUS ranges re-exported: the scene API)
+    HEIGHT_RATIO_RANGE,
+    KINDS,
+    TORUS_RATIO_RANGE,
+    kind_names,
+)
 from .scene_model import (  # noqa: F401  (re-exported: the scene API lives here)
-    PARAM_KEYS,
     WALL_FACES,
     Box,
     Light,
@@ -54,10 +59,6 @@ from .scene_model import (  # noqa: F401  (re-exported: the scene API lives here
 # Frontal centres lie within this angle of +z (a 90° square view spans 45° to its sides and
 # 54.7° to its corners), so most of them are in view at frame 0 and occlude each other.
 FRONTAL_HALF_ANGLE = math.radians(50.0)
-HEIGHT_RATIO_RANGE = (0.5, 2.0)  # cone / cylinder height over diameter, log-uniform
-TORUS_RATIO_RANGE = (0.15, 0.5)  # torus minor / major radius, uniform
-_CUBE, _SPHERE, _CONE, _TORUS, _CYLINDER = (PRIMITIVE_KINDS.index(k) for k in
-                                            ("cube", "sphere", "cone", "torus", "cylinder"))
 _CHUNK = 16  # candidates drawn at once per unplaced primitive
 _EPS = 1e-9  # metres of slack so that touching surfaces stay inside after round-off
 
@@ -80,29 +81,19 @@ def _rotations(q: np.ndarray) -> np.ndarray:
     return R
 
 
-def _by_kind(code: np.ndarray, values: dict[int, object]) -> np.ndarray:
-    """``values[code]`` elementwise (a value per kind code: an array broadcastable with
-    ``code`` or a scalar); what np.select over the kind masks gives, in one pass."""
-    return np.choose(code, [values[k] for k in range(len(PRIMITIVE_KINDS))])
+def _by_kind(code: np.ndarray, values: list) -> np.ndarray:
+    """``values[code]`` elementwise (a value per kind code, in KINDS order: an array
+    broadcastable with ``code`` or a scalar); what np.select over the kind masks gives, in one
+    pass."""
+    return np.choose(code, values)
 
 
 def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray):
-    """Shape numbers from characteristic sizes. code: index into PRIMITIVE_KINDS; size, aspect:
-    same shape, aspect in [0, 1). Returns (p1, p2, bound): cube edge / radius / major radius,
-    height / minor radius (0 for cube, sphere), bounding radius. All linear in ``size``."""
-    lo, hi = HEIGHT_RATIO_RANGE
-    height = size * lo * (hi / lo) ** aspect
-    ratio = TORUS_RATIO_RANGE[0] + (TORUS_RATIO_RANGE[1] - TORUS_RATIO_RANGE[0]) * aspect
-    major = 0.5 * size / (1.0 + ratio)  # outer diameter = 2 (R + r) = size
-    half = 0.5 * size
-    p1 = _by_kind(code, {_CUBE: size, _SPHERE: half, _CONE: half, _TORUS: major,
-                         _CYLINDER: half})
-    p2 = _by_kind(code, {_CUBE: 0.0, _SPHERE: 0.0, _CONE: height, _TORUS: ratio * major,
-                         _CYLINDER: height})
-    revolve = np.hypot(half, 0.5 * height)
-    bound = _by_kind(code, {_CUBE: size * (math.sqrt(3) / 2), _SPHERE: half, _CONE: revolve,
-                            _TORUS: half, _CYLINDER: revolve})
-    return p1, p2, bound
+    """Shape numbers from characteristic sizes. code: index into KINDS; size, aspect: same
+    shape, aspect in [0, 1). Returns (p1, p2, bound): each kind's two shape numbers
+    (``PrimitiveKind.shape``) and its bounding radius. All linear in ``size``."""
+    p1, p2, bound = zip(*(rec.shape(size, aspect) for rec in KINDS.values()), strict=True)
+    return _by_kind(code, list(p1)), _by_kind(code, list(p2)), _by_kind(code, list(bound))
 
 
 def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -113,18 +104,17 @@ def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) ->
 
 def _support_pair(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """``(_support(.., n), _support(.., -n))`` from shared terms: every shape but the cone is
-    symmetric about its centre, and with ``x = h c / 2`` (c = n_z) and ``y = r s`` the cone's
-    support is ``max(x, y - x)`` along n and ``max(-x, x + y)`` along -n (the same bits as
-    evaluating the formula at -n: negation is exact)."""
-    c, s = n[..., 2], np.sqrt(np.maximum(1.0 - n[..., 2] ** 2, 0.0))
-    a, b = p1[:, None], p2[:, None]
-    x, y = 0.5 * b * c, a * s
-    k = code[:, None]
-    pos = _by_kind(k, {_CUBE: 0.5 * a * np.abs(n).sum(-1), _SPHERE: a + 0 * c,
-                       _CONE: np.maximum(x, -x + y),  # apex at +h/2, base rim at -h/2
-                       _TORUS: y + b, _CYLINDER: 0.5 * b * np.abs(c) + y})
-    return pos, np.where(k == _CONE, np.maximum(-x, x + y), pos)
+    """``(_support(.., n), _support(.., -n))``: kinds symmetric about their centre reuse the
+    support along n; the others (``PrimitiveKind.support_neg``, e.g. the cone) give it from the
+    same arguments (the same bits as evaluating the support at -n: negation is exact)."""
+    a, b, k = p1[:, None], p2[:, None], code[:, None]
+    pos = [rec.support(a, b, n) for rec in KINDS.values()]
+    neg = [h if rec.support_neg is None else rec.support_neg(a, b, n)
+           for rec, h in zip(KINDS.values(), pos, strict=True)]
+    pos_k = _by_kind(k, pos)
+    if all(rec.support_neg is None for rec in KINDS.values()):
+        return pos_k, pos_k
+    return pos_k, _by_kind(k, neg)
 
 
 def _sample_box_pose(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
@@ -217,7 +207,7 @@ def _place(rng, cfg, codes, frontal, extents, R_box, origin_box, path_end):
     if len(todo):
         i = int(todo[0])
         raise SceneError(
-            f"cannot place primitive {i} ({PRIMITIVE_KINDS[codes[i]]}"
+            f"cannot place primitive {i} ({kind_names()[codes[i]]}"
             f"{', frontal' if frontal[i] else ''}) inside the box of extents "
             f"{np.round(extents, 2).tolist()} m with camera clearance {cfg.camera_margin:g} m "
             f"after {cfg.max_tries} tries (scene.primitive_distance_range="
@@ -247,9 +237,9 @@ def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarra
     path_end = np.asarray(path_end, dtype=np.float64).reshape(3)
     if len(texture_ids) == 0:
         raise SceneError("texture palette is empty: sample_scene needs at least one texture id")
-    kinds = tuple(cfg.primitive_kinds)
-    if not kinds or any(k not in PRIMITIVE_KINDS for k in kinds):
-        raise SceneError(f"scene.primitive_kinds={kinds!r}: choose from {PRIMITIVE_KINDS}")
+    kinds, names = tuple(cfg.primitive_kinds), kind_names()
+    if not kinds or any(k not in KINDS for k in kinds):
+        raise SceneError(f"scene.primitive_kinds={kinds!r}: choose from {names}")
     # Frontal primitives need room: keep the facing wall at least the nearest frontal distance
     # away (without this, some scenes start right in front of a wall and fail).
     frontal_room = cfg.frontal_fraction > 0 and cfg.num_primitives_range[1] > 0
@@ -259,7 +249,7 @@ def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarra
 
     n_lo, n_hi = cfg.num_primitives_range
     n = int(rng.integers(n_lo, n_hi + 1))
-    codes = np.array([PRIMITIVE_KINDS.index(k) for k in kinds])[rng.integers(len(kinds), size=n)]
+    codes = np.array([names.index(k) for k in kinds])[rng.integers(len(kinds), size=n)]
     frontal = np.arange(n) < math.floor(cfg.frontal_fraction * n + 0.5)  # the first ones
     p1, p2, R_obj, centre = _place(rng, cfg, codes, frontal, extents, R_box, origin_box, path_end)
 
@@ -269,23 +259,14 @@ def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarra
     r_lo, r_hi = cfg.wall_texture_repeats_range
     texture_scale = float(np.mean(extents)) / _log_uniform(r_lo, r_hi, trng.uniform())
     lights = _sample_lights(trng, cfg.light_intensities)
-    segments = {"cube": (), "sphere": tuple(cfg.sphere_segments),
-                "cone": (cfg.revolve_segments,), "cylinder": (cfg.revolve_segments,),
-                "torus": tuple(cfg.torus_segments)}
+    segments = {rec.name: rec.segments_of(cfg) for rec in KINDS.values()}
     T_obj = np.zeros((n, 4, 4))  # make_transform(R_obj[i], centre[i]) for every i at once
     T_obj[:, :3, :3], T_obj[:, :3, 3], T_obj[:, 3, 3] = R_obj, centre, 1.0
     prims = []
     for i, (code, a, b, tex) in enumerate(zip(codes.tolist(), p1.tolist(), p2.tolist(),
                                               prim_tex.tolist(), strict=True)):
-        kind = PRIMITIVE_KINDS[code]
-        if kind == "cube":
-            params = {"extents": [a, a, a]}
-        elif kind == "sphere":
-            params = {"radius": a}
-        elif kind == "torus":
-            params = {"major_radius": a, "minor_radius": b}
-        else:
-            params = {"radius": a, "height": b}
-        prims.append(Primitive(kind, params, segments[kind], T_obj[i], texture_ids[tex]))
+        rec = KINDS[names[code]]
+        prims.append(Primitive(rec.name, rec.params_of(a, b), segments[rec.name], T_obj[i],
+                               texture_ids[tex]))
     box = Box(extents, T_world_box, tuple(texture_ids[j] for j in wall_tex), texture_scale)
     return Scene(box, tuple(prims), lights)

@@ -13,17 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from ..core.config import PRIMITIVE_KINDS
 from .geometry import invert_transform
+from .primitives import KINDS, bounding_radius, exact_clearance, kind_names
 
 WALL_FACES = ("-x", "+x", "-y", "+y", "-z", "+z")  # order of Box.textures (box frame)
-PARAM_KEYS = {
-    "cube": ("extents",),
-    "sphere": ("radius",),
-    "cone": ("radius", "height"),
-    "cylinder": ("radius", "height"),
-    "torus": ("major_radius", "minor_radius"),
-}
 
 
 class SceneError(ValueError):
@@ -79,8 +72,9 @@ class Box:
 @dataclass(frozen=True, eq=False)
 class Primitive:
     """One textured object, centred at its object-frame origin (cone/cylinder axis +z spanning
-    ``[-h/2, h/2]``, apex at +h/2; torus in the object xy-plane). params: see PARAM_KEYS
-    (metres; cube ``extents`` is a 3-list); segments: tessellation (cube: ``()``);
+    ``[-h/2, h/2]``, apex at +h/2; torus in the object xy-plane). params: the keys of its
+    kind's record (``world.primitives.KINDS[kind].params``; metres; cube ``extents`` is a
+    3-list); segments: tessellation (cube: ``()``);
     T_world_obj: ``(4, 4) float64``; texture: texture id."""
 
     kind: str
@@ -90,10 +84,11 @@ class Primitive:
     texture: str
 
     def __post_init__(self) -> None:
-        if self.kind not in PARAM_KEYS:
-            raise SceneError(f"unknown primitive kind {self.kind!r}: choose from {PRIMITIVE_KINDS}")
-        if set(self.params) != set(PARAM_KEYS[self.kind]):
-            raise SceneError(f"{self.kind} params must be {PARAM_KEYS[self.kind]}, "
+        rec = KINDS.get(self.kind)
+        if rec is None:
+            raise SceneError(f"unknown primitive kind {self.kind!r}: choose from {kind_names()}")
+        if set(self.params) != set(rec.params):
+            raise SceneError(f"{self.kind} params must be {rec.params}, "
                              f"got {sorted(self.params)}")
         params = {k: (float(v) if isinstance(v, float) or np.ndim(v) == 0
                       else [float(x) for x in v]) for k, v in self.params.items()}
@@ -188,18 +183,6 @@ class Scene:
             raise SceneError(f"malformed scene dict: {type(e).__name__}: {e}") from None
 
 
-def bounding_radius(prim: Primitive) -> float:
-    """Radius (m) of the smallest sphere about the object origin that contains the primitive."""
-    p = prim.params
-    if prim.kind == "cube":
-        return 0.5 * float(np.linalg.norm(p["extents"]))
-    if prim.kind == "sphere":
-        return p["radius"]
-    if prim.kind in ("cone", "cylinder"):
-        return math.hypot(p["radius"], 0.5 * p["height"])
-    return p["major_radius"] + p["minor_radius"]
-
-
 def _segment_distance(p: np.ndarray, path_end: np.ndarray) -> np.ndarray:
     """Distance of points ``(..., 3)`` to the segment origin -> path_end ``(3,)``."""
     L2 = float(path_end @ path_end)
@@ -210,49 +193,22 @@ def _segment_distance(p: np.ndarray, path_end: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- checks
 
 
-def _segment_box_distance(p0: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Exact distance from segments ``p0 + t d, t in [0, 1]`` (``(M, 3)``, object frame) to the
-    solid axis-aligned boxes ``|x| <= half`` (``(M, 3)``): golden-section search on the convex
-    point-to-box distance (the bracket shrinks to ~1e-10 of the segment)."""
-    def f(t: np.ndarray) -> np.ndarray:
-        p = p0 + t[:, None] * d
-        return np.linalg.norm(np.maximum(np.abs(p) - half, 0.0), axis=-1)
-
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    m = len(p0)
-    a, b = np.zeros(m), np.ones(m)
-    c, e = b - g * (b - a), a + g * (b - a)
-    fc, fe = f(c), f(e)
-    for _ in range(50):  # one evaluation per step: the interval shrinks by g each time
-        left = fc < fe
-        a, b = np.where(left, a, c), np.where(left, e, b)
-        c_new, e_new = b - g * (b - a), a + g * (b - a)
-        new = f(np.where(left, c_new, e_new))
-        c, e = np.where(left, c_new, e), np.where(left, c, e_new)
-        fc, fe = np.where(left, new, fe), np.where(left, fc, new)
-    return np.minimum.reduce([fc, fe, f(np.zeros(m)), f(np.ones(m))])
-
-
 def min_clearance(scene: Scene, path_end: np.ndarray) -> float:
     """Smallest distance (m) between the camera path ``origin -> path_end`` and any surface:
-    walls and spheres exact, cubes exact (segment to oriented box), the other kinds a lower
-    bound (their bounding sphere). Negative when the path leaves the box or enters a sphere."""
+    walls and spheres exact, kinds with a ``PrimitiveKind.clearance`` exact (cubes: segment to
+    oriented box), the other kinds a lower bound (their bounding sphere). Negative when the
+    path leaves the box or enters a sphere."""
     path_end = np.asarray(path_end, dtype=np.float64).reshape(3)
     ends = np.stack([np.zeros(3), path_end])
     T_box_world = invert_transform(scene.box.T_world_box)
     q = ends @ T_box_world[:3, :3].T + T_box_world[:3, 3]
     # Inside a box the nearest wall is a face plane; the distance is concave along the path.
     best = float(np.min(0.5 * scene.box.extents - np.abs(q)))
-    cubes = [p for p in scene.primitives if p.kind == "cube"]
-    others = [p for p in scene.primitives if p.kind != "cube"]
+    exact, others = exact_clearance(list(scene.primitives), path_end)
     if others:
         centres = np.array([p.T_world_obj[:3, 3] for p in others])
         radii = np.array([bounding_radius(p) for p in others])  # exact for spheres
         best = min(best, float(np.min(_segment_distance(centres, path_end) - radii)))
-    if cubes:
-        T = invert_transform(np.stack([p.T_world_obj for p in cubes]))
-        p0 = T[:, :3, 3]
-        d = np.einsum("mij,j->mi", T[:, :3, :3], path_end)
-        half = 0.5 * np.array([p.params["extents"] for p in cubes])
-        best = min(best, float(np.min(_segment_box_distance(p0, d, half))))
+    if len(exact):
+        best = min(best, float(np.min(exact)))
     return best

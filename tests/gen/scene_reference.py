@@ -13,7 +13,6 @@ import numpy as np
 from stillbox_gen.core.config import PRIMITIVE_KINDS, SceneConfig
 from stillbox_gen.world.geometry import make_transform, random_rotation
 from stillbox_gen.world.scene_model import (  # noqa: F401
-    PARAM_KEYS,
     WALL_FACES,
     Box,
     Light,
