@@ -1,6 +1,10 @@
 """Frozen reference: stillbox_gen/world/meshes.py and lighting.direct_light as of commit 9dc385b,
 verbatim, the oracle that tests/gen/test_meshes_fast.py compares the optimised mesh building
 against, byte for byte. Do not "fix" or speed this up: it is the definition of the output.
+
+Self-contained: numpy only, nothing from stillbox_gen, so that a change to a live module (a new
+primitive kind, say) cannot look like a regression here; PRIMITIVE_KINDS below are the kinds it
+knows (the config's list of 9dc385b, frozen), the only ones the comparison can cover.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from functools import lru_cache
 
 import numpy as np
 
+PRIMITIVE_KINDS = ("cube", "sphere", "cone", "torus", "cylinder")  # core.config, frozen
 SPHERE_REPEATS = 4  # texture repeats around a sphere's equator
 
 # (outward normal, tangent T = +u direction, bitangent B = +v direction), T x B = normal.

@@ -1,28 +1,112 @@
-"""Frozen reference: stillbox_gen/world/scene.py (scene sampling) as of commit 9dc385b, verbatim but
-for absolute imports; the oracle that tests/gen/test_scene_fast.py compares the refactored
-sampler against (same scenes, same random draws). Do not edit: it defines the output.
+"""Frozen reference: stillbox_gen/world/scene.py (scene sampling) as of commit 9dc385b, the
+oracle that tests/gen/test_scene_fast.py compares the refactored sampler against (same scenes,
+same random draws). Do not edit: it defines the output.
+
+Self-contained: it imports nothing from stillbox_gen. The few live names the sampler of 9dc385b
+used are frozen copies below (the config's kind names, geometry's make_transform and
+random_rotation, the scene model's to_dict and _segment_distance), so that a change to a live
+module (a new primitive kind, say) cannot look like a regression here. Only the kinds of
+PRIMITIVE_KINDS below can be compared.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from stillbox_gen.core.config import PRIMITIVE_KINDS, SceneConfig
-from stillbox_gen.world.geometry import make_transform, random_rotation
-from stillbox_gen.world.scene_model import (  # noqa: F401
-    WALL_FACES,
-    Box,
-    Light,
-    Primitive,
-    Scene,
-    SceneError,
-    _segment_distance,
-    bounding_radius,
-    min_clearance,
-)
+# ---------------------------------------------------------------- frozen copies of live names
+
+PRIMITIVE_KINDS = ("cube", "sphere", "cone", "torus", "cylinder")  # core.config, frozen
+
+
+class SceneError(ValueError):
+    """scene_model.SceneError, frozen."""
+
+
+def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:  # geometry, frozen
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:  # geometry, frozen
+    q = rng.normal(size=4)
+    q = q / np.linalg.norm(q)
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _segment_distance(p: np.ndarray, path_end: np.ndarray) -> np.ndarray:  # scene_model
+    L2 = float(path_end @ path_end)
+    t = np.clip(p @ path_end / L2, 0.0, 1.0) if L2 > 0 else np.zeros(p.shape[:-1])
+    return np.linalg.norm(p - t[..., None] * path_end, axis=-1)
+
+
+# The scene model reduced to what the comparison reads: to_dict with the live conversions
+# (floats, int segments, float64 arrays as lists), frozen.
+
+
+@dataclass(frozen=True)
+class Box:
+    extents: np.ndarray
+    T_world_box: np.ndarray
+    textures: tuple[str, ...]
+    texture_scale: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"extents": np.array(self.extents, dtype=np.float64).tolist(),
+                "T_world_box": np.array(self.T_world_box, dtype=np.float64).tolist(),
+                "textures": [str(t) for t in self.textures],
+                "texture_scale": float(self.texture_scale)}
+
+
+@dataclass(frozen=True)
+class Primitive:
+    kind: str
+    params: dict[str, Any]
+    segments: tuple[int, ...]
+    T_world_obj: np.ndarray
+    texture: str
+
+    def to_dict(self) -> dict[str, Any]:
+        params = {k: (float(v) if isinstance(v, float) or np.ndim(v) == 0
+                      else [float(x) for x in v]) for k, v in self.params.items()}
+        return {"kind": self.kind, "params": params, "segments": [int(s) for s in self.segments],
+                "T_world_obj": np.array(self.T_world_obj, dtype=np.float64).tolist(),
+                "texture": str(self.texture)}
+
+
+@dataclass(frozen=True)
+class Light:
+    direction: np.ndarray
+    intensity: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"direction": np.array(self.direction, dtype=np.float64).tolist(),
+                "intensity": float(self.intensity)}
+
+
+@dataclass(frozen=True)
+class Scene:
+    box: Box
+    primitives: tuple[Primitive, ...]
+    lights: tuple[Light, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"box": self.box.to_dict(), "primitives": [p.to_dict() for p in self.primitives],
+                "lights": [light.to_dict() for light in self.lights]}
+
+
+# ---------------------------------------------------------------- scene.py of 9dc385b
 
 # Frontal centres lie within this angle of +z (a 90° square view spans 45° to its sides and
 # 54.7° to its corners), so most of them are in view at frame 0 and occlude each other.
@@ -81,7 +165,7 @@ def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) ->
                      [cube, a + 0 * c, cone, torus], cyl)
 
 
-def _sample_box_pose(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
+def _sample_box_pose(rng: np.random.Generator, cfg, path_end: np.ndarray,
                      ahead: float):
     """Extents ``(3,)``, ``R_world_box``, origin in the box frame ``(3,)``: the path lies in the
     box shrunk by ``wall_margin``, placed uniformly among the positions that allow it, and the
@@ -188,7 +272,7 @@ def _sample_lights(rng: np.random.Generator, intensities: Sequence[float]) -> tu
     return tuple(Light(d, w) for d, w in zip(dirs, intensities, strict=True))
 
 
-def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
+def sample_scene(rng: np.random.Generator, cfg, path_end: np.ndarray,
                  texture_ids: Sequence[str], *,
                  texture_rng: np.random.Generator | None = None) -> Scene:
     """Draw one scene around the camera path ``origin -> path_end`` (``(3,)`` m, world frame).

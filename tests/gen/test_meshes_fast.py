@@ -6,7 +6,7 @@ import meshes_reference as ref
 import numpy as np
 import pytest
 
-from stillbox_gen.core.config import PRIMITIVE_KINDS, GeneratorConfig
+from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.pipeline import build_scene
 from stillbox_gen.world import meshes
@@ -45,7 +45,7 @@ def sampled_scenes(preset: str | None, n: int, **over):
 
 @pytest.mark.parametrize("preset,n,over", [
     ("stillbox", 48, {}),
-    (None, 12, {"scene.primitive_kinds": PRIMITIVE_KINDS, "scene.light_intensities": (1.0,),
+    (None, 12, {"scene.primitive_kinds": ref.PRIMITIVE_KINDS, "scene.light_intensities": (1.0,),
                 "scene.torus_segments": (20, 9), "scene.revolve_segments": 7,
                 "scene.sphere_segments": (10, 7), "scene.num_primitives_range": (0, 30)}),
 ])

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 import scene_reference as ref
 
-from stillbox_gen.core.config import PRIMITIVE_KINDS
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.pipeline import build_scene
 from stillbox_gen.world import scene as S
@@ -26,7 +25,7 @@ def cfg_of(preset: str, n: int, **over):
 
 @pytest.mark.parametrize("preset,n,over", [
     ("stillbox", 60, {}),
-    ("stillbox-rot", 30, {"scene.primitive_kinds": PRIMITIVE_KINDS,
+    ("stillbox-rot", 30, {"scene.primitive_kinds": ref.PRIMITIVE_KINDS,
                           "scene.num_primitives_range": (0, 40)}),
     ("tiny", 30, {"scene.frontal_fraction": 0.0}),
 ])
