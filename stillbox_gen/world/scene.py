@@ -14,9 +14,10 @@ Distributions (per scene):
   primitive, independently: centre distance from the camera's start log-uniform in
   ``primitive_distance_range``; angular diameter ``a`` log-uniform in
   ``primitive_angular_size_range`` (radians) and characteristic size = ``a`` x distance, so an
-  object's apparent size says nothing about its depth; cone/cylinder height / diameter
-  log-uniform in HEIGHT_RATIO_RANGE; torus minor/major ratio ~ U(TORUS_RATIO_RANGE); uniform
-  random orientation; centre direction uniform within FRONTAL_HALF_ANGLE of +z for the first
+  object's apparent size says nothing about its depth; the kind's shape from the size and one
+  aspect draw (its record in :mod:`stillbox_gen.world.primitives`: cone/cylinder height /
+  diameter log-uniform in HEIGHT_RATIO_RANGE; torus minor/major ratio ~ U(TORUS_RATIO_RANGE));
+  uniform random orientation; centre direction uniform within FRONTAL_HALF_ANGLE of +z for the first
   ``floor(frontal_fraction * n + 0.5)`` primitives (so they are in view and occlude each
   other), uniform on the sphere for the rest. The distance is truncated to the distances at
   which the object (whose size grows with its distance) fits in the box: containment is exact
