@@ -30,6 +30,8 @@ from typing import Any
 from . import dataclass_io
 from .splits import SPLITS, SceneSplits
 
+# Names only (core imports nothing from world): each kind is one record in world/primitives.py,
+# which refuses to import unless its registry lists exactly these names, in this order.
 PRIMITIVE_KINDS = ("cube", "sphere", "cone", "torus", "cylinder")
 ROTATION_MODES = ("off", "range", "fixed")
 IMAGE_FORMATS = ("jpg", "png")
