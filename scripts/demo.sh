@@ -22,4 +22,4 @@ if $BIN/stillbox-gen preview --help >/dev/null 2>&1; then
 fi
 echo "done: dataset $OUT/data, run $OUT/run, metrics $OUT/eval.json"
 echo "note: 300 CPU steps on 32 scenes only show the pipeline working; the network is barely"
-echo "trained. README.md ('Where it stands') gives the measured learning check and its command."
+echo "trained. docs/training.md ('Learning check') gives the measured learning check and its command."
