@@ -8,7 +8,8 @@ Generates (once) a small Still Box set at 64 and 128 px, then measures:
   flips, collate) for 0/1/2 workers;
 - train step: forward + multi-scale L1 + backward + (fused) Adam on one fixed real batch, for
   fp32 and bf16 autocast + channels_last, on the auto device (CUDA when present).
-Goal from issue 4: loader >= 3x what training consumes. Prints a table, optionally JSON.
+Goal: the loader delivers >= 3x what training consumes (docs/training.md, "Measurements").
+Prints a table, optionally JSON.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Which fine-tune controls keep a pretrained D+O checkpoint sane? (docs/transfer.md, issue 16)
+"""Which fine-tune controls keep a pretrained D+O checkpoint sane? (docs/transfer.md, "Why
+each part")
 
     .venv/bin/python bench/finetune_recipes.py --out /tmp/ftr [--pretrain-steps 60] [--steps 10]
 

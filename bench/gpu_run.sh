@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 15's GPU target in one script: run it when a GPU machine is lent (an H100 + 16 cores,
+# The GPU measurements (docs/scaling.md, "The GPU run") in one script: run it when a GPU machine is lent (an H100 + 16 cores,
 # ~15 minutes of device time per task in all, 10 minutes per command), dry-run it on the CPU
 # first so it is known to work:
 #

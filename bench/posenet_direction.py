@@ -1,4 +1,5 @@
-"""How fast can PoseNet learn the translation direction at all? (a diagnostic for issue 5)
+"""How fast can PoseNet learn the translation direction at all? (a diagnostic of the unsupervised
+learning check: docs/unsupervised.md, "Benchmark and learning check")
 
     .venv/bin/python bench/posenet_direction.py DATA/64 [--steps 1500] [--lr 1e-3]
         [--batch-norm] [--stabilize] [--batch 8] [--frame-gap 3] [--threads 1]

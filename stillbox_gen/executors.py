@@ -39,9 +39,10 @@ MAX_SHARD_ATTEMPTS = 3
 EXECUTORS = ("local", "ray")
 THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
-#: llvmpipe threads: a pool / Ray worker (one per core) gets 1 (issue 15: 2 workers 1.85x one,
+#: llvmpipe threads: a pool / Ray worker (one per core) gets 1 (2 workers 1.85x one,
 #: 1.54x with Mesa's default of one thread per core); a run in the driver process renders in
-#: the calling thread (0). An exported LP_NUM_THREADS always wins.
+#: the calling thread (0). An exported LP_NUM_THREADS always wins. docs/scaling.md, "Local
+#: parallelism".
 WORKER_LP_THREADS, IN_PROCESS_LP_THREADS = "1", "0"
 
 

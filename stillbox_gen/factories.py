@@ -2,7 +2,7 @@
 worker, a Ray task, a stream's DataLoader worker (each makes its own, inside the process).
 
 Below :mod:`executors`, :mod:`run` and :mod:`stream` (which all call it) and above
-:mod:`textures`, :mod:`render` and :mod:`render_fake` (imported lazily: a fake-renderer
+:mod:`.world.textures`, :mod:`.gl.renderer` and :mod:`.gl.fake` (imported lazily: a fake-renderer
 process never imports OpenGL).
 """
 

@@ -7,7 +7,7 @@ roots, :func:`write_plane_root`), ``ckpt`` (an untrained DepthNet's bare state d
 smallest checkpoint the trainer loads) and ``frames`` (a folder of five 64 px random PNG
 frames, what ``infer --images`` reads).
 
-GL-free datasets in the on-disk format of DESIGN §3, written through
+GL-free datasets in the on-disk format of docs/format.md, written through
 :mod:`stillbox_gen.dataset.index`'s schema helpers (so the files are what the reader expects):
 
 - :func:`write_plane_root`: every scene looks at a fronto-parallel wall ``z = wall`` (world

@@ -1,4 +1,4 @@
-"""A hostile dataset, fed to every command that reads one (issue 13, items 1, 3 and 6).
+"""A hostile dataset, fed to every command that reads one (docs/safety.md).
 
 Names that leave their shard / resolution root (``..``, absolute, symlinks pointing out) are
 refused by the reader, fit, eval, export and preview (exit 2, one stderr line naming the file

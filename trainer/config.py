@@ -39,7 +39,7 @@ __all__ = ["NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig", "
 NOMINAL_DISPLACEMENT = 0.3
 
 
-#: What a saved ``train`` section that lacks these keys meant: the defaults before issue 15.
+#: What a saved ``train`` section that lacks these keys meant: the defaults before ``auto``.
 LEGACY_TRAIN = {"bf16": False, "channels_last": False}
 
 
@@ -134,7 +134,7 @@ class TrainConfig:
     batch_size: int = option(32, "samples per step and per process")
     seed: int = option(0, "seed of weights init and of the data stream")
     device: str = option("auto", "auto (CUDA when present), cpu, cuda, cuda:N")
-    # The fast path where it is faster (issue 15): None = auto, decided per device when the
+    # The fast path where it is faster (docs/training.md): None = auto, decided per device when the
     # run starts (trainer.device.fast_path_default: CUDA with bf16, a CPU with native bf16)
     # and recorded in RUN/config.json. The learning check scored bf16 + channels_last level
     # with fp32 (docs/training.md). `fit --fp32` (= --no-bf16 --no-channels-last) forces the

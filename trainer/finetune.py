@@ -1,6 +1,6 @@
 """Starting from a pretrained checkpoint (``fit --init``) and fine-tuning it without wrecking it.
 
-Why (issue 16, docs/transfer.md): a DepthNet pretrained on synthetic scenes and fine-tuned on
+Why (docs/transfer.md, "Why each part"): a DepthNet pretrained on synthetic scenes and fine-tuned on
 other footage by the unsupervised method is driven by the pose network's translations. With a
 pose network that starts from random weights, or that has not yet adapted to the new footage,
 the photometric loss is minimised by moving the depth far away (measured: Abs Rel 0.499 -> 10.2).

@@ -80,7 +80,8 @@ class SceneConfig:
 
 @dataclass(frozen=True)
 class TrajectoryConfig:
-    """Constant-velocity camera motion (DESIGN §2). ``speed`` is a displacement per frame."""
+    """Constant-velocity camera motion (docs/conventions.md, "Motion model"). ``speed`` is a
+    displacement per frame."""
 
     num_frames: int = 10
     time_step: float = 0.1  # seconds between frames

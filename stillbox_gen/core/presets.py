@@ -18,7 +18,7 @@ from typing import Any
 
 from .config import ConfigError, GeneratorConfig
 
-# Scene counts of the original release, per resolution (DESIGN §3).
+# Scene counts of the original release, per resolution (docs/format.md, "The original Still Box").
 FULL_SCENE_COUNTS = {64: 80_000, 128: 16_000, 256: 3_200, 512: 3_200}
 
 PRESETS: dict[str, dict[str, Any]] = {

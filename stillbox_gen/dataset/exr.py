@@ -1,6 +1,7 @@
 """OpenEXR depth files: float32, one channel ``Z``; ZIP (lossless) or PXR24 (lossy) compression.
 
-Uses the ``OpenEXR`` package (imageio silently writes TIFF when asked for .exr, DESIGN §6).
+Uses the ``OpenEXR`` package (imageio silently writes TIFF when asked for .exr: docs/format.md,
+"Depth files").
 Compressions (``output.exr_compression``), measured on rendered ``stillbox`` scene depth by
 ``bench/bench_depth_formats.py`` (docs/rendering.md), size relative to ``.npy``:
 

@@ -1,6 +1,6 @@
 """The dataset schema and reader: the single owner of ``metadata.json`` and ``dataset.json``.
 
-stdlib + numpy only (no GL, no torch): the trainer imports it too. Layout (DESIGN §3)::
+stdlib + numpy only (no GL, no torch): the trainer imports it too. Layout (docs/format.md)::
 
     <out>/dataset.json
     <out>/<resolution>/{train,val,test}.txt      # shard folder names, every line "\\n"-terminated

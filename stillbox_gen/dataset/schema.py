@@ -2,7 +2,7 @@
 safe file names. One place for the rules; the reader (:mod:`index`) raises the first problem as
 a one-line ``DatasetError``, ``verify`` reports every problem.
 
-Checked, per shard ``metadata.json`` (DESIGN §3):
+Checked, per shard ``metadata.json`` (docs/format.md, "Rules the original loaders impose"):
 
 - the file is a JSON object; ``args`` an object; ``args.fov`` a finite number in (0, 180)
   degrees; ``args.resolution`` two integers ``[W, H]`` in [1, 65536] (both required by

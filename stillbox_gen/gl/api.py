@@ -1,8 +1,8 @@
 """The few OpenGL / EGL / OSMesa entry points the renderer uses, bound with ctypes.
 
 Why not PyOpenGL on the hot path: ``import OpenGL.GL`` builds wrappers for every GL entry point
-and costs ~0.5 s of CPU per process on a busy core (``python -X importtime``; issue 15), more
-than rendering a 64-px scene; and each wrapped call converts its arguments in Python. Here each
+and costs ~0.5 s of CPU per process on a busy core (``python -X importtime``; docs/rendering.md),
+more than rendering a 64-px scene; and each wrapped call converts its arguments in Python. Here each
 function is one ``ctypes.CFUNCTYPE`` from the platform's ``*GetProcAddress`` with fixed argument
 types: pointers are passed as ``int`` addresses (``ndarray.ctypes.data``) or ctypes arrays.
 The constants are the Khronos values (tests/gen/test_render.py checks them against PyOpenGL's).
@@ -15,7 +15,7 @@ from __future__ import annotations
 import ctypes
 from ctypes import c_char_p, c_float, c_int, c_ssize_t, c_ubyte, c_uint, c_void_p
 
-#: shared-library names tried in order (render.py probes them; gl_platform loads them)
+#: shared-library names tried in order (renderer.py probes them; platform.py loads them)
 EGL_LIBS = ("libEGL.so.1", "libEGL.so")
 GL_LIBS = ("libOpenGL.so.0", "libGL.so.1", "libOpenGL.so", "libGL.so")
 OSMESA_LIBS = ("libOSMesa.so.8", "libOSMesa.so.6", "libOSMesa.so")
@@ -212,7 +212,7 @@ OSMESA_CONTEXT_MINOR_VERSION = 0x37
 
 
 def load_egl(lib: ctypes.CDLL) -> ctypes.CDLL:
-    """Declare the EGL 1.4 entry points used by :mod:`gl_platform` on ``lib`` (libEGL)."""
+    """Declare the EGL 1.4 entry points used by :mod:`.platform` on ``lib`` (libEGL)."""
     for name, restype, argtypes in (
         ("eglGetProcAddress", c_void_p, (c_char_p,)),
         ("eglGetDisplay", c_void_p, (c_void_p,)),
@@ -230,7 +230,7 @@ def load_egl(lib: ctypes.CDLL) -> ctypes.CDLL:
 
 
 def load_osmesa(lib: ctypes.CDLL) -> ctypes.CDLL:
-    """Declare the OSMesa entry points used by :mod:`gl_platform` on ``lib`` (libOSMesa)."""
+    """Declare the OSMesa entry points used by :mod:`.platform` on ``lib`` (libOSMesa)."""
     for name, restype, argtypes in (
         ("OSMesaCreateContextAttribs", c_void_p, (c_void_p, c_void_p)),
         ("OSMesaMakeCurrent", c_ubyte, (c_void_p, c_void_p, c_uint, c_int, c_int)),

@@ -6,10 +6,10 @@ matrices, ``T_cam_world`` and ``clip_from_cam``.
 
 Follows pyrender where it is right (its EGL/OSMesa context attributes and its mipmapped texture
 upload, both redone with ctypes so a worker never imports pyrender, trimesh, scipy or
-PyOpenGL — :mod:`gl_platform` with pyrender's platforms as the fallback, :mod:`gl_objects`,
-:mod:`gl_api`; its IntrinsicsCamera projection formula) and replaces its ``Renderer``
+PyOpenGL — :mod:`.platform` with pyrender's platforms as the fallback, :mod:`.objects`,
+:mod:`.api`; its IntrinsicsCamera projection formula) and replaces its ``Renderer``
 forward pass with a lean one, because that pass is where pyrender's problems on these
-machines are (DESIGN §6, docs/rendering.md):
+machines are (docs/rendering.md, "What is done differently from stock pyrender"):
 
 - MSAA: pyrender draws into a hard-coded 4x multisample framebuffer and blits depth from one
   sample, so ~3 % of edge pixels get a depth that does not match their (antialiased) colour.
@@ -166,7 +166,7 @@ class GLContext:
 
     @staticmethod
     def _create_platform(backend: str, device_index: int | None):
-        return create_context(backend, device_index)  # gl_platform: direct, pyrender fallback
+        return create_context(backend, device_index)  # .platform: direct, pyrender fallback
 
     def _make_current(self):
         global _current

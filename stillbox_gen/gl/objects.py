@@ -1,6 +1,6 @@
 """GL objects of :mod:`stillbox_gen.gl.context`: the shader program, textures, mesh buffers.
 
-Every function takes ``gl`` (:class:`gl_api.GLFunctions`) and works on the current context.
+Every function takes ``gl`` (:class:`.api.GLFunctions`) and works on the current context.
 Textures are uploaded exactly as pyrender's ``Texture._add_to_context`` does (the frames are
 the same bytes as with pyrender); their mipmap chains can come from :mod:`texture_cache`.
 """

@@ -1,20 +1,20 @@
-"""Headless GL contexts made directly (ctypes on libEGL / libOSMesa, :mod:`gl_api`), pyrender's
+"""Headless GL contexts made directly (ctypes on libEGL / libOSMesa, :mod:`.api`), pyrender's
 platforms as the fallback. Import only after ``PYOPENGL_PLATFORM`` is set (the fallback needs it;
-``render._prepare_platform``).
+``renderer._prepare_platform``).
 
 Why not pyrender here: ``from pyrender.platforms import egl`` runs ``pyrender/__init__``, which
-imports trimesh, scipy and networkx — ~2 s of CPU per process on a busy core, more than the whole
-of a small shard's rendering (issue 15). The direct path asks for exactly what pyrender's
-platforms ask for (same EGL config and context attributes, GL 4.1 core on EGL, 3.3 core on
-OSMesa, a 1x1 OSMesa buffer: we draw into our own framebuffers), so the frames are the same bytes
-(tests/gen/test_render.py compares both paths).
+imports trimesh, scipy and networkx — ~2 s of CPU per process on a busy core, more than the whole of
+a small shard's rendering (docs/rendering.md, "What is done differently from stock pyrender"). The
+direct path asks for exactly what pyrender's platforms ask for (same EGL config and context
+attributes, GL 4.1 core on EGL, 3.3 core on OSMesa, a 1x1 OSMesa buffer: we draw into our own
+framebuffers), so the frames are the same bytes (tests/gen/test_render.py compares both paths).
 
 ``STILLBOX_GL_CONTEXT``: ``direct`` (default) or ``pyrender`` (force the fallback, e.g. to rule
 the direct path out when a driver misbehaves). The direct path falling back to pyrender on an
 error is automatic.
 
 A context object has ``make_current()``, ``get_proc(name: bytes) -> address`` (the GL entry
-points, :class:`gl_api.GLFunctions`) and ``close()``; ``close`` never ``eglTerminate``s the
+points, :class:`.api.GLFunctions`) and ``close()``; ``close`` never ``eglTerminate``s the
 display: it is shared by every context of the process.
 """
 

@@ -28,7 +28,7 @@ from typing import Protocol
 import numpy as np
 
 # Library names probed for each backend (module-level names here so tests can simulate a
-# missing one; defined in gl_api, the lowest layer, from which the GL side loads them).
+# missing one; defined in .api, the lowest layer, from which the GL side loads them).
 from ..core.config import RENDER_BACKENDS, SHADING_MODES
 from . import loaded as gl_loaded
 from .api import EGL_LIBS, GL_LIBS, OSMESA_LIBS
@@ -376,7 +376,7 @@ class GLRenderer:
 
     def __del__(self):
         if sys.is_finalizing():
-            return  # render_gl's atexit hook frees contexts before shutdown
+            return  # context.py's atexit hook frees contexts before shutdown
         try:
             self.close()
         except Exception:  # noqa: BLE001 - never raise from __del__

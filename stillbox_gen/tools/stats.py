@@ -22,8 +22,8 @@ are counted apart and left out of every depth figure):
   size gives depth away (the original's authors: "shapes have random sizes and positions");
 - ``motion``: displacement per frame, angular speed, heading (angle of the motion to +z).
 
-:data:`STILLBOX_BANDS` are the original Still Box's figures as bands (DESIGN §3, issue 11);
-``bands`` in the result says for each whether this dataset lands inside.
+:data:`STILLBOX_BANDS` are the original Still Box's figures as bands (docs/scenes.md, "How it
+measures"); ``bands`` in the result says for each whether this dataset lands inside.
 """
 
 from __future__ import annotations

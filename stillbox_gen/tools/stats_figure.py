@@ -1,8 +1,9 @@
 """The PNG of ``stillbox-gen stats`` (matplotlib, Agg): depth histogram, per-image medians,
 disparity at the nominal displacement, object apparent size against depth.
 
-Reference lines show the original Still Box's figures (DESIGN §3: the pixel medians of its two
-preview animations, 19 m facing walls, 94 m with objects before a far wall).
+Reference lines show the original Still Box's figures (docs/scenes.md, "Why the world
+changed": the pixel medians of its two preview animations, 19 m facing walls, 94 m with
+objects before a far wall).
 """
 
 from __future__ import annotations

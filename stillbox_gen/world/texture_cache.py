@@ -2,7 +2,8 @@
 
 Making the bundled bank's 21 textures costs ~0.17 s of CPU per process (Lanczos resizes of the
 photos, multi-octave procedural noise); every worker of every run paid it again before its
-first frames (issue 15). A cached texture loads in ~0.1 ms.
+first frames (docs/rendering.md, "Start-up, texel cache, JPEG encoder"). A cached texture
+loads in ~0.1 ms.
 
 Key (sha256, hex): the texture id, its size, the source that determines its texels — the photo
 file's bytes for ``photo:`` / ``user:`` ids, nothing more for ``proc:`` ids — plus the code that

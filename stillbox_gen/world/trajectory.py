@@ -1,4 +1,5 @@
-"""Camera motion: constant world-frame velocity and constant angular velocity (DESIGN §2).
+"""Camera motion: constant world-frame velocity and constant angular velocity
+(docs/conventions.md, "Motion model").
 
 Pure numpy, deterministic given the rng. World = camera frame of frame 0.
 """

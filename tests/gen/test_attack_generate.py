@@ -1,4 +1,4 @@
-"""Hostile input to ``stillbox-gen generate`` (issue 13, items 2-5 and the low ones).
+"""Hostile input to ``stillbox-gen generate`` (docs/safety.md).
 
 ``--overwrite`` deletes only what stillbox wrote (a foreign file in the way -> refused, nothing
 deleted); values that used to pass validation and render garbage are refused with one line

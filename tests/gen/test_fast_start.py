@@ -1,6 +1,7 @@
-"""Issue 15's start-up path: the ctypes GL side renders the bytes pyrender's context gives, a
-worker never imports pyrender / trimesh / scipy / PyOpenGL, and the on-disk texel cache returns
-what the bank makes (rebuilt when missing or corrupt, keyed by the source's content)."""
+"""The start-up path (docs/rendering.md, "Start-up, texel cache, JPEG encoder"): the ctypes GL side
+renders the bytes pyrender's context gives, a worker never imports pyrender / trimesh / scipy /
+PyOpenGL, and the on-disk texel cache returns what the bank makes (rebuilt when missing or corrupt,
+keyed by the source's content)."""
 
 from __future__ import annotations
 

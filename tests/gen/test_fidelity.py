@@ -46,7 +46,7 @@ def test_apparent_size_and_depth_nearly_uncorrelated(worlds):
 def test_bands_are_checks_that_can_fail():
     near = {"per_image_median": {"median": 2.3}, "depth": {"share_below_2m": 0.43,
             "share_above_50m": 0.0}, "frames_beyond_cap": 0.0}
-    assert not any(v["ok"] for v in check_bands(near).values())  # the old world, issue 11
+    assert not any(v["ok"] for v in check_bands(near).values())  # the old, format-1 world
 
 
 def test_stats_cli_writes_json_and_png_and_reads_the_original_layout(worlds, tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Hostile input to ``stillbox-train`` (issue 13, items 3, 6 and the low ones), and the
+"""Hostile input to ``stillbox-train`` (docs/safety.md), and the
 malicious-checkpoint guarantee: every crafted checkpoint is refused without running its
 payload (one ``torch.load``, ``weights_only=True``).
 """

@@ -1,4 +1,4 @@
-"""Checkpoints written before issue 12 (the Method/eval refactor) still load, and new ones keep
+"""Checkpoints written before the Method/eval refactor (CHANGELOG.md) still load, and new ones keep
 their layout.
 
 ``assets/checkpoint_layout_v1.json`` was recorded from checkpoints that the code BEFORE the
@@ -30,8 +30,8 @@ def _json(x):
 LAYOUT = json.loads((Path(__file__).parent / "assets" / "checkpoint_layout_v1.json").read_text())
 
 # Config fields added after v1, with the value a v1 run gets when loaded (the behaviour it had:
-# every one is "off"), and values whose JSON form changed (issue 16: the supervised `stabilize`
-# boolean became auto|on|off; false = "off", true = "on"). Nothing else may differ.
+# every one is "off"), and values whose JSON form changed (docs/training.md, "Data": the supervised
+# `stabilize` boolean became auto|on|off; false = "off", true = "on"). Nothing else may differ.
 ADDED_SINCE_V1 = {
     "optim": {"depthnet_lr_scale": 1.0, "warmup_posenet": 0},
     "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0}},

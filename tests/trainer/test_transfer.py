@@ -1,5 +1,6 @@
-"""Issue 16: supervised --stabilize auto, D+O pretraining (--supervise-depth), --init of both
-networks, the fine-tune controls (trainer.finetune) and ``study transfer``. Tiny 32 px data."""
+"""Pretraining and fine-tuning (docs/transfer.md): supervised --stabilize auto, D+O pretraining
+(--supervise-depth), --init of both networks, the fine-tune controls (trainer.finetune) and ``study
+transfer``. Tiny 32 px data."""
 
 from __future__ import annotations
 

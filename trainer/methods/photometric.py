@@ -1,5 +1,5 @@
 """Photometric and smoothness losses of the photometric methods (unsupervised, SfMLearner;
-DESIGN §5).
+docs/unsupervised.md, "The method").
 
 Images are ``(B, C, H, W)`` with values in ``[0, 1]`` (the SSIM constants assume a dynamic
 range of 1); depth ``(B, 1, h, w)`` positive; masks ``(B, 1, H, W)`` bool; per-pixel weights

@@ -1,6 +1,6 @@
 """The supervised method (Pinard et al. 2017, "End-to-end depth from motion with stabilized
 monocular videos"): DepthNet regressing the depth of the second frame for the nominal
-displacement D0, from frame pairs with a random gap (DESIGN §5, docs/training.md).
+displacement D0, from frame pairs with a random gap (docs/training.md, "Data").
 
 Models: ``{"depthnet": DepthNet}``. Batches: :class:`trainer.data.pairs.PairBatch`. Plugs into
 :mod:`trainer.methods` as ``"supervised"``; options are :class:`SupervisedOptions` (one
@@ -44,7 +44,7 @@ class SupervisedOptions:
                                              "multi-scale loss weights, 1/4..1/64")
     swap: bool = option(True, "randomly swap the order of the two frames")
     flips: bool = option(True, "random horizontal / vertical flips")
-    # Why "auto" (issue 16): the 2017 DepthNet takes stabilised pairs; on the tiny preset
+    # Why "auto" (docs/training.md): the 2017 DepthNet takes stabilised pairs; on the tiny preset
     # (rotation up to 0.5 rad/s) 1500 supervised steps scored 1.09x the constant's Abs Rel
     # unstabilised and 0.95x stabilised. fit resolves "auto" once, from the training data,
     # and saves "on" or "off" (resolve_stabilize), so eval and --resume read what was used.
@@ -59,7 +59,7 @@ class SupervisedOptions:
 
     @staticmethod
     def upgrade_saved(saved: dict[str, Any]) -> dict[str, Any]:
-        """Saved options -> current ones: ``stabilize`` true/false (before issue 16) means
+        """Saved options -> current ones: ``stabilize`` true/false (before ``auto``) means
         "on"/"off" (trainer.config._with_legacy)."""
         if isinstance(saved.get("stabilize"), bool):
             return {**saved, "stabilize": "on" if saved["stabilize"] else "off"}

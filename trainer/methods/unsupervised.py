@@ -1,6 +1,6 @@
 """The unsupervised method (Pinard et al. 2018, "Learning structure-from-motion from motion").
 
-Per sample of N frames (DESIGN §5, docs/unsupervised.md): a target t and a reference r ≠ t
+Per sample of N frames (docs/unsupervised.md, "The method"): a target t and a reference r ≠ t
 (random in training); PoseNet gives every frame's pose, compensated to the target, ``T_i_t``
 (maps target-frame points into frame i — ONE convention, also used for ground truth); the
 reference is stabilised with the rotation only, ``I_r^stab(p) = I_r(K R_r_t K^-1 p)`` (PoseNet's
