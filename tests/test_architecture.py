@@ -1,5 +1,7 @@
-"""The import structure (DESIGN §4, issue 12): no import circle in either package, the
-generator never imports torch nor the trainer, and only the method registry knows methods.
+"""The import structure (docs/dev/architecture.md): no import circle in either package, the
+generator never imports torch nor the trainer, and only the method registry knows methods;
+every module is named in docs/dev/architecture.md, and the repository's text points to its own
+docs for decisions (no outside design file, no bare issue number, no machine path).
 
 The graph is read from the source with ``ast``: every ``import`` / ``from ... import``
 statement of every module, at module level or inside a function (a lazy import still ties two
@@ -161,7 +163,7 @@ def test_importing_every_generator_module_loads_no_torch():
 def test_only_the_registry_knows_the_methods():
     """No switch on a method's name outside ``trainer/methods/__init__.py`` (``method ==
     "..."``, ``method in ("...", ...)``): the loop, the data, eval and the study ask the
-    method (issue 12)."""
+    method (docs/dev/adding-a-method.md)."""
     switch = re.compile(r"""\bmethod\s*(==|!=)\s*["']|["']\s*(==|!=)\s*[\w.]*method\b"""
                         r"""|\bmethod\s+(not\s+)?in\s*[(\[{]\s*["']""")
     registry = REPO / "trainer" / "methods" / "__init__.py"
@@ -170,3 +172,115 @@ def test_only_the_registry_knows_the_methods():
             for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
             if switch.search(line)]
     assert not hits, hits
+
+
+# ------------------------------------------------------------------ the architecture page
+
+ARCHITECTURE = REPO / "docs" / "dev" / "architecture.md"
+
+
+def module_key(package: str, path: Path) -> str:
+    """How docs/dev/architecture.md names a module: its path inside the package without
+    ``.py`` (``world/scene``, ``cli``); a room's ``__init__`` is the room (``world/``), the
+    package's own ``__init__`` is ``__init__``."""
+    rel = path.relative_to(REPO / package).with_suffix("")
+    if rel.name == "__init__" and rel.parent != Path("."):
+        return rel.parent.as_posix() + "/"
+    return rel.as_posix()
+
+
+def page_section(text: str, package: str) -> str:
+    """The part of the page under the heading ``## `package/` `` (up to the next ``## ``)."""
+    head = f"## `{package}/`"
+    assert head in text, f"docs/dev/architecture.md has no section {head}"
+    return text.split(head, 1)[1].split("\n## ", 1)[0]
+
+
+def names_in(section: str) -> set[str]:
+    """Every backticked name in a section (``world/scene``, ``world/``, ``cli``)."""
+    return set(re.findall(r"`([\w/]+)`", section))
+
+
+def test_module_keys_and_names_on_the_page():
+    assert module_key("stillbox_gen", REPO / "stillbox_gen" / "world" / "scene.py") == \
+        "world/scene"
+    assert module_key("stillbox_gen", REPO / "stillbox_gen" / "world" / "__init__.py") == \
+        "world/"
+    assert module_key("trainer", REPO / "trainer" / "__init__.py") == "__init__"
+    page = "## `pkg/`\n| `a` | `room/b` | `room/` |\n## `other/`\n`c`\n"
+    assert names_in(page_section(page, "pkg")) == {"a", "room/b", "room/"}
+    assert "c" not in names_in(page_section(page, "pkg"))
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_every_module_is_named_in_the_architecture_page(package):
+    named = names_in(page_section(ARCHITECTURE.read_text(encoding="utf-8"), package))
+    modules = sorted((REPO / package).rglob("*.py"))
+    assert len(modules) > 20  # the whole package was read
+    missing = [str(p.relative_to(REPO)) for p in modules if module_key(package, p) not in named]
+    assert not missing, f"modules not named in docs/dev/architecture.md: {missing}"
+
+
+# ------------------------------------------------------------------ the repository's text
+
+#: What the repository's text must not hold. Each pattern is built from pieces so that this
+#: file does not match itself.
+FORBIDDEN_TEXT = {
+    # a section of a design file that is not in the repository
+    "outside design reference": re.compile(r"\bDESIGN" + r"\s*\u00a7"),
+    # an issue number as the reason for a decision ("issue N", "issues N", "issue #N", "(#N)"
+    # with N a number): the decision belongs in the doc section of its topic
+    "bare issue number": re.compile(r"\bissues?" + r"\s+#?\d+\b|(?<![\w&#/])#" + r"\d{1,4}\b",
+                                    re.IGNORECASE),
+    # a path of one machine (generic examples such as /tmp/OUT are fine)
+    "absolute machine path": re.compile(r"(?<![\w.~-])/(?:work|root|home)" + r"/"),
+}
+TEXT_SUFFIXES = {".py", ".md", ".toml", ".sh", ".txt", ".yaml", ".yml", ".cfg", ".ini", ".json"}
+TEXT_NAMES = {"Makefile", "run", "LICENSE", ".gitignore"}
+
+
+def repository_text_files() -> list[Path]:
+    """Tracked and new (not ignored) text files of the checkout: ``git ls-files`` when this is
+    a git checkout, else every file outside hidden, build and cache folders."""
+    res = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO,
+                         capture_output=True, text=True)
+    if res.returncode == 0 and res.stdout.strip():
+        paths = [REPO / line for line in res.stdout.splitlines()]
+    else:
+        skip = {"build", "dist", "__pycache__", "demo", "runs", "out"}
+        paths = []
+        for d, dirs, files in os.walk(REPO):
+            dirs[:] = [x for x in dirs if x not in skip and not x.startswith(".")
+                       and not x.endswith(".egg-info")]
+            paths += [Path(d) / f for f in files]
+    return sorted(p for p in paths if p.is_file()
+                  and (p.suffix in TEXT_SUFFIXES or p.name in TEXT_NAMES))
+
+
+def forbidden_in(text: str) -> list[tuple[str, str]]:
+    """``(kind, match)`` for every forbidden piece of ``text``."""
+    return [(kind, m.group(0)) for kind, pat in FORBIDDEN_TEXT.items()
+            for m in pat.finditer(text)]
+
+
+def test_the_text_checker_sees_what_it_must():
+    design = "DESIGN " + "\u00a73"
+    assert forbidden_in(f"see {design} for why") == [("outside design reference", design[:-1])]
+    bare = "done for Issue " + "15, and issues " + "4; see #" + "17"
+    assert [k for k, _ in forbidden_in(bare)] == ["bare issue number"] * 3
+    assert [k for k, _ in forbidden_in("--out /" + "work/runs/x, cd /" + "root/y")] == \
+        ["absolute machine path"] * 2
+    clean = ("docs/scenes.md, \"Format versions\"; colour '#1f77b4'; --out /tmp/OUT; "
+             "the issue's target; /nonexistent/root; ~/work/x; [link](#format-versions)")
+    assert forbidden_in(clean) == []
+
+
+def test_the_repository_text_points_to_its_own_docs():
+    files = repository_text_files()
+    assert any(p.name == "architecture.md" for p in files)  # the checkout was read
+    hits = [f"{p.relative_to(REPO)}:{i}: {kind}: {found!r}"
+            for p in files
+            for i, line in enumerate(p.read_text(encoding="utf-8", errors="replace")
+                                     .splitlines(), 1)
+            for kind, found in forbidden_in(line)]
+    assert not hits, "\n".join(hits)

@@ -94,7 +94,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """DepthNet hyper-parameters (DESIGN §5)."""
+    """DepthNet hyper-parameters (docs/training.md, "Model")."""
 
     batch_norm: bool = option(True, "BatchNorm after every conv (needs batch >= 2 at 64 px)")
     input_std: float = option(0.2, "input normalisation (x - 0.5) / std, x in [0, 1]; "
