@@ -40,6 +40,7 @@ GL_MODULES = frozenset({
     "gen/test_depth_raycast.py", "gen/test_determinism.py", "gen/test_doctor.py",
     "gen/test_fast_start.py", "gen/test_fidelity.py", "gen/test_gl_loaded.py",
     "gen/test_render.py", "gen/test_reprojection.py", "gen/test_user_textures.py",
+    "trainer/test_study.py",
 })
 
 #: Single GL tests in modules that are otherwise GL-free: module path -> test names.
