@@ -46,7 +46,7 @@ DEFAULT_METHOD = "supervised"
 NOMINAL_DISPLACEMENT = 0.3
 
 
-#: What a saved ``train`` section that lacks these keys meant: the defaults before issue 15.
+#: What a saved ``train`` section that lacks these keys meant: the defaults before ``auto``.
 LEGACY_TRAIN = {"bf16": False, "channels_last": False}
 
 
@@ -101,7 +101,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """DepthNet hyper-parameters (DESIGN §5)."""
+    """DepthNet hyper-parameters (docs/training.md, "Model")."""
 
     batch_norm: bool = option(True, "BatchNorm after every conv (needs batch >= 2 at 64 px)")
     input_std: float = option(0.2, "input normalisation (x - 0.5) / std, x in [0, 1]; "
@@ -141,7 +141,7 @@ class TrainConfig:
     batch_size: int = option(32, "samples per step and per process")
     seed: int = option(0, "seed of weights init and of the data stream")
     device: str = option("auto", "auto (CUDA when present), cpu, cuda, cuda:N")
-    # The fast path where it is faster (issue 15): None = auto, decided per device when the
+    # The fast path where it is faster (docs/training.md): None = auto, decided per device when the
     # run starts (trainer.device.fast_path_default: CUDA with bf16, a CPU with native bf16)
     # and recorded in RUN/config.json. The learning check scored bf16 + channels_last level
     # with fp32 (docs/training.md). `fit --fp32` (= --no-bf16 --no-channels-last) forces the
