@@ -9,6 +9,10 @@ import shutil
 import tempfile
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# The fast path's "auto" is an input of the suite, not a property of the machine it runs on
+# (trainer/precision.py): fp32 unless a test forces bf16 (the `fast_path` fixture, --bf16) or
+# the caller sets it (STILLBOX_FAST_PATH=on ./scripts/run_tests.sh; emulated bf16 is slow).
+os.environ.setdefault("STILLBOX_FAST_PATH", "off")
 if "STILLBOX_CACHE" not in os.environ:
     # the generator's shared texel / mipmap cache (texture_cache.cache_folder): one fresh
     # folder per test session (child processes inherit it), never the user's ~/.cache
@@ -20,6 +24,7 @@ from fixtures import (  # noqa: E402, F401
     ckpt,
     fake_root,
     fake_rot_root,
+    fast_path,
     frames,
     tiny_dataset,
     tiny_root,

@@ -5,7 +5,8 @@ Pytest fixtures (session-scoped, registered by conftest.py): ``tiny_dataset`` / 
 that read it exercise the users' code path), ``fake_root`` / ``fake_rot_root`` (GL-free plane
 roots, :func:`write_plane_root`), ``ckpt`` (an untrained DepthNet's bare state dict, the
 smallest checkpoint the trainer loads) and ``frames`` (a folder of five 64 px random PNG
-frames, what ``infer --images`` reads).
+frames, what ``infer --images`` reads). Per test: ``fast_path`` (parametrised: the fast path
+forced on, then off, through ``STILLBOX_FAST_PATH``; conftest.py sets it off for the rest).
 
 GL-free datasets in the on-disk format of DESIGN §3, written through
 :mod:`stillbox_gen.index`'s schema helpers (so the files are what the reader expects):
@@ -53,6 +54,15 @@ from stillbox_gen.index import (
 )
 
 # ----------------------------------------------------------------------------- generated
+
+
+@pytest.fixture(params=["on", "off"])
+def fast_path(request, monkeypatch) -> bool:
+    """The fast path (bf16 autocast + channels_last) forced on, then off, whatever the CPU:
+    ``STILLBOX_FAST_PATH`` for this test (in-process commands and the subprocesses they
+    start). The value is True for on."""
+    monkeypatch.setenv("STILLBOX_FAST_PATH", request.param)
+    return request.param == "on"
 
 
 @pytest.fixture(scope="session")

@@ -134,14 +134,14 @@ class TrainConfig:
     batch_size: int = option(32, "samples per step and per process")
     seed: int = option(0, "seed of weights init and of the data stream")
     device: str = option("auto", "auto (CUDA when present), cpu, cuda, cuda:N")
-    # The fast path where it is faster (issue 15): None = auto, decided per device when the
-    # run starts (trainer.device.fast_path_default: CUDA with bf16, a CPU with native bf16)
-    # and recorded in RUN/config.json. The learning check scored bf16 + channels_last level
-    # with fp32 (docs/training.md). `fit --fp32` (= --no-bf16 --no-channels-last) forces the
-    # original path. A saved config without these keys (written before "auto" existed)
-    # keeps fp32: LEGACY_TRAIN.
-    bf16: bool | None = option(None, "bf16 autocast for forward and loss (unset = auto: on "
-                                     "for CUDA with bf16 and CPUs with native bf16)")
+    # The fast path where it is faster: None = auto, decided per device AND method when the
+    # run starts (trainer.precision.FAST_PATH_POLICY, from measured step speeds) and recorded
+    # in RUN/config.json. The learning check scored bf16 + channels_last level with fp32
+    # (docs/training.md). `fit --fp32` (= --no-bf16 --no-channels-last) forces fp32. A saved
+    # config without these keys (written before "auto" existed) keeps fp32: LEGACY_TRAIN.
+    bf16: bool | None = option(None, "bf16 autocast for the networks; losses and pose maths "
+                                     "stay fp32 (unset = auto: the device and method decide, "
+                                     "docs/training.md)")
     channels_last: bool | None = option(None, "channels_last memory format (unset = auto, "
                                               "as --bf16)")
     threads: int = option(0, "torch threads per process (0 = default; 1 per rank under CPU DDP)")

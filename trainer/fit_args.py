@@ -48,8 +48,10 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
     p.add_argument("--init", help="checkpoint whose weights initialise the models "
                    "(progressive resolution: fine-tune a 64 px run at 128 px)")
     p.add_argument("--fp32", action="store_true",
-                   help="the original fp32 path: no bf16 autocast, no channels_last (the "
-                   "defaults are bf16 + channels_last, as accurate and faster on CPU)")
+                   help="fp32: no bf16 autocast, no channels_last (= --no-bf16 "
+                   "--no-channels-last; by default the device and method decide, "
+                   "docs/training.md: bf16 only where it was measured faster, e.g. supervised "
+                   "on a CUDA GPU or a CPU with native bf16)")
     for title, cls in SECTIONS.items():
         add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
     workers = p._option_string_actions["--workers"]  # the data.workers flag: auto or N

@@ -2,6 +2,8 @@
 
 Everything here is a pure function of its tensor arguments, works in float32 or float64 (the
 output dtype follows the inputs) on any device, and is differentiable wherever the maths is.
+The public transforms, warps and rotation maps are :func:`trainer.precision.fp32`: under bf16
+autocast they still compute in float32 (bf16/fp16 inputs are cast), never in bf16.
 
 Shapes and frames:
 
@@ -30,6 +32,8 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+
+from .precision import fp32
 
 # Points closer than this to the camera plane (same units as depth) are treated as invalid.
 _Z_EPS = 1e-6
@@ -91,6 +95,7 @@ def sample_image(img: torch.Tensor, uv: torch.Tensor) -> tuple[torch.Tensor, tor
     return out, inb.unsqueeze(1)
 
 
+@fp32
 def inverse_warp(
     src_img: torch.Tensor, depth_tgt: torch.Tensor, T_src_tgt: torch.Tensor, K: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,6 +116,7 @@ def inverse_warp(
     return warped, valid
 
 
+@fp32
 def rotation_warp(
     src_img: torch.Tensor, R_src_tgt: torch.Tensor, K: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -152,6 +158,7 @@ def skew(w: torch.Tensor) -> torch.Tensor:
     return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*w.shape[:-1], 3, 3)
 
 
+@fp32
 def so3_exp(rotvec: torch.Tensor) -> torch.Tensor:
     """Rodrigues: rotation vectors ``(..., 3)`` (axis * angle, radians) -> ``(..., 3, 3)``.
 
@@ -167,6 +174,7 @@ def so3_exp(rotvec: torch.Tensor) -> torch.Tensor:
     return eye + a * k + b * (k @ k)
 
 
+@fp32
 def so3_log(R: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`so3_exp` for angles in ``[0, pi]``: ``(..., 3, 3)`` -> ``(..., 3)``.
 
@@ -200,6 +208,7 @@ def so3_log(R: torch.Tensor) -> torch.Tensor:
     return out
 
 
+@fp32
 def pose_vec_to_mat(vec: torch.Tensor) -> torch.Tensor:
     """``(B, 6) [t, rotvec]`` -> ``(B, 4, 4)`` ``[[so3_exp(rotvec), t], [0, 0, 0, 1]]``."""
     B = vec.shape[0]
@@ -210,11 +219,13 @@ def pose_vec_to_mat(vec: torch.Tensor) -> torch.Tensor:
     return T
 
 
+@fp32
 def mat_to_pose_vec(T: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`pose_vec_to_mat`: ``(B, 4, 4)`` -> ``(B, 6) [t, rotvec]``."""
     return torch.cat([T[:, :3, 3], so3_log(T[:, :3, :3])], dim=-1)
 
 
+@fp32
 def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """``R (B, 3, 3)``, ``t (B, 3)`` -> ``(B, 4, 4)``."""
     B = R.shape[0]
@@ -225,6 +236,7 @@ def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return T
 
 
+@fp32
 def invert_transform(T: torch.Tensor) -> torch.Tensor:
     """Inverse of rigid transforms ``(..., 4, 4)`` (exact: uses ``R^T``)."""
     R = T[..., :3, :3]
@@ -236,12 +248,14 @@ def invert_transform(T: torch.Tensor) -> torch.Tensor:
     return torch.cat([top, bottom], dim=-2)
 
 
+@fp32
 def rotation_angle(R: torch.Tensor) -> torch.Tensor:
     """Angle (radians, ``[0, pi]``) of rotations ``(..., 3, 3)``; ``atan2`` form, accurate near
     0 and pi (unlike ``acos((tr - 1) / 2)``)."""
     return so3_log(R).norm(dim=-1)
 
 
+@fp32
 def gt_relative_poses(poses: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
     """``T_i_t = inv(T_w_i) @ T_w_t`` ``(B, N, 4, 4)`` from window poses ``T_w_i (B, N, 4, 4)``
     and target positions ``tgt (B,) int64``. Rotation and translation are composed

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from .geometry import rotation_angle
+from .precision import fp32
 
 METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3", "mae")
 METRIC_LABELS = {
@@ -65,6 +66,7 @@ def _per_sample(nominal, like: torch.Tensor):
     return _t(nominal).to(like.device, like.dtype).reshape(-1, 1, 1)
 
 
+@fp32
 def valid_depth_mask(gt, displacement=None, nominal=0.3,
                      max_depth: float = 100.0) -> torch.Tensor:
     """``(B, H, W)`` bool: ``gt > 0`` and ``gt * nominal / displacement <= max_depth``
@@ -80,6 +82,7 @@ def valid_depth_mask(gt, displacement=None, nominal=0.3,
     return (gt > 0) & (gt <= limit)
 
 
+@fp32
 def scale_from_displacement(output, displacement, nominal=0.3) -> torch.Tensor:
     """Metric depth from a depth output that corresponds to a displacement ``nominal``:
     ``output * d / nominal``, ``d (B,)`` metres. DepthNet: ``nominal`` = D0 (a float); a
@@ -89,6 +92,7 @@ def scale_from_displacement(output, displacement, nominal=0.3) -> torch.Tensor:
     return output * (d / _per_sample(nominal, d))
 
 
+@fp32
 def scale_gt_median(pred, gt, valid) -> torch.Tensor:
     """``pred * median(gt[valid]) / median(pred[valid])`` per image (``(B, H, W)``); images
     without a valid pixel, or whose median prediction is not positive (no finite ratio), are
@@ -107,6 +111,7 @@ def scale_gt_median(pred, gt, valid) -> torch.Tensor:
 SCALES = ("pose_scale", "gt_scale")
 
 
+@fp32
 def scaled_metrics(output, gt, displacement, nominal=0.3, max_depth: float = 100.0,
                    scales: Sequence[str] = SCALES, *, output_displacement=None
                    ) -> dict[str, dict[str, torch.Tensor]]:
@@ -139,6 +144,7 @@ def scaled_metrics(output, gt, displacement, nominal=0.3, max_depth: float = 100
     return out
 
 
+@fp32
 def per_image_metrics(pred, gt, valid) -> dict[str, torch.Tensor]:
     """Every metric per image: ``{name: (B,) float64}`` plus ``valid_pixels (B,)``; images
     without valid pixels get NaN."""
@@ -168,6 +174,7 @@ def per_image_metrics(pred, gt, valid) -> dict[str, torch.Tensor]:
     return out
 
 
+@fp32
 def depth_metrics(pred, gt, valid_mask) -> dict[str, float]:
     """Mean over images of :func:`per_image_metrics` (no scaling applied here: scale first)."""
     acc = MetricAccumulator()
@@ -215,11 +222,13 @@ class MetricAccumulator:
 # ----------------------------------------------------------------------------- pose errors
 
 
+@fp32
 def rotation_error(R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     """Geodesic angle ``(...,)`` radians in ``[0, pi]`` of ``R_pred^T R_gt`` (``(..., 3, 3)``)."""
     return rotation_angle(R_pred.transpose(-1, -2) @ R_gt)
 
 
+@fp32
 def translation_direction_error(t_pred: torch.Tensor, t_gt: torch.Tensor,
                                 eps: float = 1e-12) -> torch.Tensor:
     """Angle ``(...,)`` radians in ``[0, pi]`` between translations ``(..., 3)``; the atan2 form
@@ -231,6 +240,7 @@ def translation_direction_error(t_pred: torch.Tensor, t_gt: torch.Tensor,
     return torch.where(bad, torch.full_like(ang, float("nan")), ang)
 
 
+@fp32
 def pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor) -> dict[str, torch.Tensor]:
     """``{"rot_err": (...,), "trans_dir_err": (...,), "trans_ratio": (...,)}`` for transforms
     ``(..., 4, 4)``; ``trans_ratio = |t_pred| / |t_gt|`` (1 = right scale)."""
@@ -242,6 +252,7 @@ def pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor) -> dict[str, torch.Ten
     }
 
 
+@fp32
 def window_pose_errors(T_pred: torch.Tensor, T_gt: torch.Tensor, others: torch.Tensor,
                        has_rotation: torch.Tensor,
                        has_translation: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -53,21 +53,26 @@ def test_resume_keeps_saved_config_and_applies_given_flags(fake_root, tmp_path):
     assert cfg.data.frame_shift == 2 and cfg.options.flips is False
 
 
-def test_fast_path_auto_by_default_fp32_flag_and_old_configs_keep_fp32(fake_root, tmp_path):
+def test_fast_path_auto_by_default_fp32_flag_and_old_configs_keep_fp32(fake_root, tmp_path,
+                                                                        monkeypatch):
     import torch
 
-    from trainer.device import cpu_has_native_bf16, fast_path_default, resolve_fast_path
+    from trainer import precision
 
+    monkeypatch.delenv(precision.FAST_PATH_ENV, raising=False)  # the policy table decides
     out = ["--data", str(fake_root), "--out", str(tmp_path / "r")]
     cfg, _, _ = build_fit_config(out)
     assert (cfg.train.bf16, cfg.train.channels_last) == (None, None)  # auto
     assert RunConfig.from_dict(json.loads(cfg.to_json())) == cfg  # null round-trips
-    auto = resolve_fast_path(cfg.train, torch.device("cpu"))
-    assert auto.bf16 is auto.channels_last is cpu_has_native_bf16() is \
-        fast_path_default(torch.device("cpu"))
+    cpu = torch.device("cpu")
+    for flags, native in ((frozenset({"avx512f", "avx512_bf16"}), True),
+                          (frozenset({"avx512f", "avx2"}), False)):  # whatever this CPU has
+        monkeypatch.setattr(precision, "cpu_flags", lambda f=flags: f)
+        auto, why = precision.resolve_fast_path(cfg.train, cpu, "supervised")
+        assert auto.bf16 is auto.channels_last is native, why
     cfg, _, _ = build_fit_config([*out, "--fp32"])
     assert (cfg.train.bf16, cfg.train.channels_last) == (False, False)
-    assert resolve_fast_path(cfg.train, torch.device("cpu")) == cfg.train  # explicit: kept
+    assert precision.resolve_fast_path(cfg.train, cpu, "supervised")[0] == cfg.train  # kept
     cfg, _, _ = build_fit_config([*out, "--bf16", "--no-channels-last"])
     assert (cfg.train.bf16, cfg.train.channels_last) == (True, False)
     with pytest.raises(UsageError, match="--fp32"):

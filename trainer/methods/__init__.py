@@ -32,8 +32,10 @@ A method is an object with::
     training_step(models, batch, cfg) -> (loss: Tensor scalar, logs: dict[str, Tensor | float])
         `batch` is on the device (uint8 images stay uint8: convert with
         trainer.data.pairs.images_to_float). `models` may be DDP-wrapped: call them, don't
-        reach into them. Runs under bf16 autocast when cfg.train.bf16. Logs are scalars,
-        converted to floats only when logged (keep them as tensors: no GPU sync per step).
+        reach into them. Runs under bf16 autocast when cfg.train.bf16: everything after the
+        networks (losses, metrics, pose maths) goes through trainer.precision.fp32. Logs are
+        scalars, converted to floats only when logged (keep them as tensors: no GPU sync per
+        step).
     validation_step(models, batch, cfg) -> dict[str, Tensor (B,)]
         Per-sample values (NaN = not defined for that sample); the loop averages them over the
         validation set (nanmean) and logs them as "val/<key>". Called under torch.no_grad with

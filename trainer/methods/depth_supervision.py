@@ -14,9 +14,11 @@ from __future__ import annotations
 import torch
 
 from ..geometry import gt_relative_poses
+from ..precision import fp32
 from .losses import LOSS_WEIGHTS_2017, supervised_loss
 
 
+@fp32
 def nominal_depth_target(batch, D0: float, max_depth: float) -> torch.Tensor:
     """``(B, H, W) float32`` nominal-displacement depth of each sample's target frame.
 
@@ -31,6 +33,7 @@ def nominal_depth_target(batch, D0: float, max_depth: float) -> torch.Tensor:
     return torch.where(torch.isfinite(gt), out, torch.full_like(out, float("nan")))
 
 
+@fp32
 def depth_supervision_loss(depths: list[torch.Tensor], batch, D0: float, max_depth: float,
                            loss: str = "log_l1") -> torch.Tensor:
     """Scalar multi-scale ``loss`` (default L1 on log depth, the supervised default) of

@@ -20,11 +20,14 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from ..precision import fp32
+
 #: Multi-scale L1 weights of the 2017 recipe, finest (1/4) to coarsest (1/64).
 LOSS_WEIGHTS_2017 = (0.32, 0.08, 0.02, 0.01, 0.005)
 LOG_EPS = 1e-4  # metres: floor under predictions before the log (keeps it finite)
 
 
+@fp32
 def area_downsample(target: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """``(B, H, W)`` -> ``(B, h, w)`` by area averaging (adaptive average pooling) of the
     finite pixels; NaN where a cell has none (see the module docstring)."""
@@ -59,6 +62,7 @@ def _log_l1(p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     return (p.clamp_min(LOG_EPS).log() - t.clamp_min(LOG_EPS).log()).abs()[valid].mean()
 
 
+@fp32
 def multiscale_l1(preds: Sequence[torch.Tensor], target: torch.Tensor,
                   weights: Sequence[float] = LOSS_WEIGHTS_2017) -> torch.Tensor:
     """``sum_s w_s * mean |pred_s - area_downsample(target)|``.
@@ -70,6 +74,7 @@ def multiscale_l1(preds: Sequence[torch.Tensor], target: torch.Tensor,
     return _multiscale(preds, target, weights, _l1)
 
 
+@fp32
 def multiscale_log_l1(preds: Sequence[torch.Tensor], target: torch.Tensor,
                       weights: Sequence[float] = LOSS_WEIGHTS_2017) -> torch.Tensor:
     """``sum_s w_s * mean |log max(pred_s, eps) - log area_downsample(target)|`` over pixels
@@ -85,6 +90,7 @@ _LOSSES = {"l1": multiscale_l1, "log_l1": multiscale_log_l1}
 SUPERVISED_LOSSES = tuple(_LOSSES)
 
 
+@fp32
 def supervised_loss(name: str, preds: Sequence[torch.Tensor], target: torch.Tensor,
                     weights: Sequence[float] = LOSS_WEIGHTS_2017) -> torch.Tensor:
     """The multi-scale loss called ``name`` (one of :data:`SUPERVISED_LOSSES`)."""

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from .. import geometry as G
+from ..precision import fp32
 
 _C1 = 0.01**2
 _C2 = 0.03**2
@@ -39,6 +40,7 @@ def _filter(x: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
     return F.conv2d(F.pad(x, [k // 2] * 4, mode="replicate"), w, groups=C)
 
 
+@fp32
 def ssim(x: torch.Tensor, y: torch.Tensor, window: int = 3, sigma: float = 1.5) -> torch.Tensor:
     """Per-pixel SSIM map ``(B, C, H, W)`` of images in ``[0, 1]`` with ``window x window``
     Gaussian windows (replicate padding, so the map has the input size). ``ssim(x, x) == 1``."""
@@ -66,6 +68,7 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor, per_sample: bool = False) 
     return (x * m).sum(dims) / m.sum(dims).clamp(min=1.0)
 
 
+@fp32
 def photometric_loss(warped: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
                      alpha: float = 0.075, window: int = 3,
                      per_sample: bool = False, weight: torch.Tensor | None = None) -> torch.Tensor:
@@ -90,6 +93,7 @@ def photometric_loss(warped: torch.Tensor, target: torch.Tensor, valid: torch.Te
     return l1 - alpha * _masked_mean(s, _erode(valid, window), per_sample)
 
 
+@fp32
 def warped_photometric(tgt: torch.Tensor, srcs: torch.Tensor, depth: torch.Tensor,
                        T_src_tgt: torch.Tensor, K: torch.Tensor, alpha: float,
                        upsample_depth: bool = True,
@@ -148,6 +152,7 @@ def _resize_image(img: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return F.interpolate(img, size=size, mode="area")
 
 
+@fp32
 def laplacian_smoothness(depth: torch.Tensor, img: torch.Tensor,
                          edge_scale: float = 1.0) -> torch.Tensor:
     """The paper's geometric smoothness: ``mean_p |Δζ(p)| · exp(−|∇I(p)| / γ) / mean(ζ)``.
@@ -169,6 +174,7 @@ def laplacian_smoothness(depth: torch.Tensor, img: torch.Tensor,
     return (lap.abs() * weight / mean_depth).mean()
 
 
+@fp32
 def edge_aware_disparity_smoothness(depth: torch.Tensor, img: torch.Tensor,
                                     kappa: float = 1.0) -> torch.Tensor:
     """The public code's variant: second-order differences of the disparity ``1/ζ``, squared,
@@ -191,6 +197,7 @@ def edge_aware_disparity_smoothness(depth: torch.Tensor, img: torch.Tensor,
     return loss
 
 
+@fp32
 def second_order_smoothness(x: torch.Tensor) -> torch.Tensor:
     """SfMLearner's smoothness (Zhou et al. 2017): mean absolute second differences of ``x
     (B, 1, h, w)`` (the disparity, or the depth), ``|∂xx| + |∂xy| + |∂yx| + |∂yy|``, each

@@ -51,6 +51,7 @@ from ..geometry import gt_relative_poses
 from ..metrics import scaled_metrics, window_pose_errors
 from ..models.dispnet import DispNet
 from ..models.posexpnet import PoseExpNet
+from ..precision import fp32, to_fp32
 from . import DepthPrediction, EvalModels
 from .photometric import second_order_smoothness, warped_photometric
 from .unsupervised import other_positions
@@ -103,6 +104,7 @@ def _split(batch: SequenceBatch, tgt: torch.Tensor):
     return imgs, imgs[b, tgt], imgs[b[:, None], others], others
 
 
+@fp32
 def poses_to_window(vec: torch.Tensor, others: torch.Tensor, N: int) -> torch.Tensor:
     """PoseExpNet's ``(B, N-1, 6)`` vectors of ``T_j_t`` -> ``(B, N, 4, 4)`` ``T_i_t`` over the
     window (identity at the target), as :func:`trainer.metrics.window_pose_errors` wants."""
@@ -115,36 +117,38 @@ def poses_to_window(vec: torch.Tensor, others: torch.Tensor, N: int) -> torch.Te
 
 def losses(models, batch: SequenceBatch, o: SfMLearnerOptions):
     """``(total, logs, pose errors, per-sample photometric loss (B,))`` of one window batch
-    (target = the middle frame); see the module doc. Geometry and losses in float32 (bf16
-    would misplace pixels)."""
+    (target = the middle frame); see the module doc. Everything after the networks (pose
+    maths, warps, losses, pose errors) in float32 (:func:`trainer.precision.fp32`: bf16 would
+    misplace pixels)."""
     tgt = torch.full_like(batch.tgt, batch.imgs.shape[1] // 2)
     imgs, tgt_img, srcs, others = _split(batch, tgt)
     disps = models["dispnet"](tgt_img)
     masks, vec = models["posexpnet"](tgt_img, srcs)
-    with torch.autocast(imgs.device.type, enabled=False):
-        vec = vec.float()
+    with fp32():
+        disps, masks, vec = to_fp32((disps, masks, vec))
         B, J, _ = vec.shape
         T = G.pose_vec_to_mat(vec.reshape(B * J, 6)).view(B, J, 4, 4)
         K = batch.K.float()
         photo = imgs.new_zeros(B)
         exp = smooth = imgs.new_zeros(())
         for s, disp in enumerate(disps[: o.num_scales]):
-            depth = 1.0 / disp.float()
-            wt = None if masks is None else masks[s].float()[:, :, None]
+            depth = 1.0 / disp
+            wt = None if masks is None else masks[s][:, :, None]
             photo = photo + warped_photometric(tgt_img, srcs, depth, T, K, o.ssim_alpha,
                                                upsample_depth=False, weight=wt)
             if wt is not None:  # binary cross-entropy against 1 (torch's, log clamped)
                 exp = exp + torch.nn.functional.binary_cross_entropy(wt, torch.ones_like(wt))
             smooth = smooth + second_order_smoothness(depth) / 2.3**s
         total = photo.mean() + o.exp_weight * exp + o.smooth_weight * smooth
-    logs = {"loss": total.detach(), "photo": photo.detach().mean(), "smooth": smooth.detach(),
-            "disp_mean": disps[0].detach().float().mean()}
-    if masks is not None:
-        logs["exp_loss"] = exp.detach()
-        logs["exp_mean"] = masks[0].detach().float().mean()
-    T_pred = poses_to_window(vec.detach(), others, imgs.shape[1])
-    T_gt = gt_relative_poses(batch.poses.float(), tgt)
-    errs = window_pose_errors(T_pred, T_gt, others, batch.has_rotation, batch.has_translation)
+        logs = {"loss": total.detach(), "photo": photo.detach().mean(),
+                "smooth": smooth.detach(), "disp_mean": disps[0].detach().mean()}
+        if masks is not None:
+            logs["exp_loss"] = exp.detach()
+            logs["exp_mean"] = masks[0].detach().mean()
+        T_pred = poses_to_window(vec.detach(), others, imgs.shape[1])
+        T_gt = gt_relative_poses(batch.poses.float(), tgt)
+        errs = window_pose_errors(T_pred, T_gt, others, batch.has_rotation,
+                                  batch.has_translation)
     return total, logs, errs, photo.detach()
 
 

@@ -39,6 +39,7 @@ from ..geometry import gt_relative_poses
 from ..metrics import scaled_metrics, window_pose_errors
 from ..models import build_depthnet
 from ..models.posenet import PoseNet, pose_matrices, relative_to_target
+from ..precision import fp32
 from . import DepthPrediction, EvalModels
 from .depth_supervision import depth_supervision_loss
 from .depthnet_eval import DEPTHNET_MODES, depthnet_predictor
@@ -137,12 +138,7 @@ class Forward(NamedTuple):
     trans_loss: torch.Tensor  # supervised translation loss (0 unless supervise_translation)
 
 
-def _fp32(x: torch.Tensor):
-    """Geometry and losses run in float32 even under bf16 autocast (pixel coordinates in bf16
-    would be off by up to a quarter pixel at 64 px)."""
-    return torch.autocast(x.device.type, enabled=False)
-
-
+@fp32
 def normalize_translations(T: torch.Tensor, ref: torch.Tensor, D0: float,
                            eps: float) -> torch.Tensor:
     """Scale every translation of ``T (B, N, 4, 4)`` by ``D0 / (eps + |t_ref|)`` so that the
@@ -160,6 +156,7 @@ def other_positions(tgt: torch.Tensor, N: int) -> torch.Tensor:
     return idx[idx != tgt[:, None]].view(tgt.shape[0], N - 1)
 
 
+@fp32
 def _poses(vec, batch, o: UnsupervisedOptions, tgt, ref, gt_stab: bool):
     """PoseNet vectors -> (T_pred, T_used for warping, R_stab, supervised rotation loss,
     supervised translation loss)."""
@@ -208,30 +205,25 @@ def forward(models, batch: SequenceBatch, o: UnsupervisedOptions, D0: float,
     K = batch.K.float()
     gt_stab = o.supervise_rotation if gt_stabilize is None else gt_stabilize
 
-    vec = models["posenet"](imgs).float()  # (B, N, 6) [t, rotvec] of T_i_a
-    with _fp32(imgs):
-        T_pred, T_used, R_stab, rot_loss, trans_loss = _poses(vec, batch, o, tgt, ref, gt_stab)
-        ref_stab, _ = G.rotation_warp(imgs[b, ref], R_stab, K)
+    vec = models["posenet"](imgs)  # (B, N, 6) [t, rotvec] of T_i_a (bf16 under autocast)
+    # pose maths and the stabilising warp in fp32 (trainer.precision: bf16 pixel coordinates
+    # would be off by up to a quarter pixel at 64 px)
+    T_pred, T_used, R_stab, rot_loss, trans_loss = _poses(vec, batch, o, tgt, ref, gt_stab)
+    ref_stab, _ = G.rotation_warp(imgs[b, ref], R_stab, K)
     tgt_img = imgs[b, tgt]
     depths = models["depthnet"](torch.cat([ref_stab, tgt_img], dim=1))
-    with _fp32(imgs):
-        T_warp = normalize_translations(T_used, ref, D0, o.norm_eps)
+    T_warp = normalize_translations(T_used, ref, D0, o.norm_eps)
     return Forward(T_pred, T_warp, [d[:, None].float() for d in depths], ref_stab, tgt_img,
                    other_positions(tgt, N), rot_loss, trans_loss)
 
 
+@fp32
 def reconstruction_losses(f: Forward, imgs: torch.Tensor, K: torch.Tensor,
-                          o: UnsupervisedOptions, per_sample: bool = False):
-    """In float32 (see :func:`_fp32`): :func:`_reconstruction_losses`."""
-    with _fp32(imgs):
-        return _reconstruction_losses(f, imgs.float(), K.float(), o, per_sample)
-
-
-def _reconstruction_losses(f: Forward, imgs: torch.Tensor, K: torch.Tensor,
                            o: UnsupervisedOptions, per_sample: bool = False):
     """``(total, photo_per_scale, smooth_per_scale)`` with ``total = Σ_s 2^-s (L_p + λ L_g)``
     and ``L_p = Σ_{i≠t}`` (per-sample photometric loss over valid pixels, batch-averaged unless
-    ``per_sample``). The N-1 source frames are warped in one batched call."""
+    ``per_sample``). The N-1 source frames are warped in one batched call. Float32 whatever
+    the autocast state (:func:`trainer.precision.fp32`)."""
     B = imgs.shape[0]
     b = torch.arange(B, device=imgs.device)[:, None]
     srcs = imgs[b, f.others]  # (B, N-1, 3, H, W)
@@ -252,14 +244,10 @@ def _reconstruction_losses(f: Forward, imgs: torch.Tensor, K: torch.Tensor,
 
 
 @torch.no_grad()
+@fp32
 def pose_error_logs(f: Forward, batch: SequenceBatch) -> dict[str, torch.Tensor]:
     """Per-sample mean over frames i != t of PoseNet's rotation error and translation
     direction error (radians) against GT (NaN where GT is missing)."""
-    with _fp32(f.T_pred):
-        return _pose_error_logs(f, batch)
-
-
-def _pose_error_logs(f: Forward, batch: SequenceBatch) -> dict[str, torch.Tensor]:
     T_gt = gt_relative_poses(batch.poses.float(), batch.tgt)
     return window_pose_errors(f.T_pred, T_gt, f.others, batch.has_rotation,
                               batch.has_translation)
@@ -306,6 +294,7 @@ def validation_step(models, batch: SequenceBatch, cfg: RunConfig) -> dict[str, t
     return out
 
 
+@fp32
 def depth_metrics_for(f: Forward, batch: SequenceBatch, d) -> dict[str, torch.Tensor]:
     """Per-sample Abs Rel etc. of ζ at image size for the batch's (tgt, ref) pair, by
     :func:`trainer.metrics.scaled_metrics`: pose scale (``ζ · |t_r_t^GT| / D0``, the

@@ -17,6 +17,7 @@ import torch
 import torch.nn as nn
 
 from .. import geometry as G
+from ..precision import fp32
 
 
 def _conv(cin: int, cout: int, k: int, bn: bool) -> nn.Sequential:
@@ -75,6 +76,7 @@ class PoseNet(nn.Module):
         return torch.cat([p, torch.zeros_like(p[:, :1])], dim=1)
 
 
+@fp32
 def relative_to_target(T_i_a: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
     """Compensate anchor-relative poses to the target: ``T_i_a (B, N, 4, 4)``, ``tgt (B,)`` long
     -> ``T_i_t = T_i_a @ inv(T_t_a)`` ``(B, N, 4, 4)`` (identity at ``i = t``)."""
@@ -83,6 +85,7 @@ def relative_to_target(T_i_a: torch.Tensor, tgt: torch.Tensor) -> torch.Tensor:
     return T_i_a @ G.invert_transform(T_t_a)[:, None]
 
 
+@fp32
 def pose_matrices(vec: torch.Tensor) -> torch.Tensor:
     """``(B, N, 6)`` pose vectors -> ``(B, N, 4, 4)`` (:func:`geometry.pose_vec_to_mat`)."""
     B, N, _ = vec.shape
