@@ -13,6 +13,11 @@ A run's ``last.pt`` holds the optimiser and schedule state (``--resume``: Adam's
 make it three times the weights, ~124 MB for DepthNet); ``best.pt`` and the files written by
 ``stillbox-train export-weights`` have ``optimizer``/``scheduler`` = None (~41 MB), which is all
 that ``eval``, ``infer`` and ``--init`` read.
+
+Never a NaN or an infinity (docs/safety.md): :func:`save_checkpoint` refuses to write a
+checkpoint whose weights or optimiser state hold one (:class:`trainer.errors.NonFiniteError`),
+and :func:`load_checkpoint` refuses to read one (CheckpointError: ``eval``, ``infer``,
+``fit --init`` / ``--resume`` and the studies' ``--checkpoint`` exit 2 with one line).
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ import torch
 import torch.nn as nn
 
 from .config import RunConfig
+from .errors import NonFiniteError
+from .finite import first_non_finite
 
 FORMAT = 1
 _PREFIXES = ("module.", "_orig_mod.")
@@ -60,7 +67,8 @@ def clean_state_dict(sd: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 def save_checkpoint(path: str | Path, *, cfg, models: dict[str, nn.Module], step: int,
                     best: float = float("inf"), optimizer=None, scheduler=None,
                     extra: dict[str, Any] | None = None) -> None:
-    """Write atomically (temp file + rename): a kill mid-save never leaves a broken file."""
+    """Write atomically (temp file + rename): a kill mid-save never leaves a broken file.
+    NonFiniteError (nothing written) when a weight or an optimiser-state tensor is not finite."""
     path = Path(path)
     state = {
         "format": FORMAT,
@@ -73,9 +81,24 @@ def save_checkpoint(path: str | Path, *, cfg, models: dict[str, nn.Module], step
         "scheduler": scheduler.state_dict() if scheduler is not None else None,
         "extra": extra or {},
     }
+    bad = first_non_finite(_named_tensors(state))
+    if bad is not None:
+        raise NonFiniteError(f"refusing to write {path}: {bad} holds NaN or inf")
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+def _named_tensors(state: dict[str, Any]):
+    """``(name, tensor)`` of a checkpoint's weights (``models.<model>.<key>``) and of its
+    optimiser state (``optimizer.state.<param index>.<key>``), for the finite check."""
+    for model, sd in state["models"].items():
+        for k, v in sd.items():
+            yield f"models.{model}.{k}", v
+    opt = state.get("optimizer") or {}
+    for i, per_param in (opt.get("state") or {}).items():
+        for k, v in per_param.items():
+            yield f"optimizer.state.{i}.{k}", v
 
 
 def export_weights(src: str | Path, dst: str | Path) -> tuple[int, int]:
@@ -117,16 +140,27 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
                 and isinstance(raw.get("best", 0.0), (int, float))):
             raise CheckpointError(f"{path} is a malformed stillbox checkpoint")
         raw["models"] = {n: clean_state_dict(sd) for n, sd in raw["models"].items()}
+        _refuse_non_finite(path, raw)
         return raw
     sd = raw.get("state_dict", raw) if isinstance(raw, dict) else None
     if not _is_state_dict(sd):
         raise CheckpointError(f"{path} is not a stillbox or DepthNet checkpoint")
     sd = clean_state_dict(sd)
+    _refuse_non_finite(path, {"models": {"depthnet": sd}})
     bn = any("running_mean" in k for k in sd)
     config = {"method": "supervised", "model": {"batch_norm": bn}}  # the 2017 method's net
     return {"format": 0, "method": "supervised", "config": config, "step": 0,
             "best": float("inf"), "models": {"depthnet": sd}, "optimizer": None,
             "scheduler": None, "extra": {}}
+
+
+def _refuse_non_finite(path: Path, state: dict[str, Any]) -> None:
+    """CheckpointError (one line) when a weight of ``state`` is NaN or inf (a diverged run)."""
+    bad = first_non_finite((f"{m}.{k}", v) for m, sd in state["models"].items()
+                           for k, v in sd.items())
+    if bad is not None:
+        raise CheckpointError(f"refused checkpoint {path}: {bad} holds NaN or inf (the run "
+                              "diverged; train again with --fp32 or a lower --lr)")
 
 
 def _is_state_dict(sd: Any) -> bool:

@@ -4,7 +4,9 @@ The console script enters through :mod:`trainer.entry` (``--version``, ``--help`
 "PyTorch is not installed" line, without importing torch).
 
 Bad input exits with code 2 and one line on stderr (no traceback), before anything is written;
-every other failure is one line too (:mod:`stillbox_gen.boundary`).
+every other failure is one line too (:mod:`stillbox_gen.boundary`). A run stopped on a NaN or
+inf (:class:`trainer.errors.NonFiniteError`: ``fit``, a study's training) exits with code 3
+(:data:`trainer.errors.EXIT_NONFINITE`), its checkpoints holding the last good weights.
 ``fit`` flags are derived from the config dataclasses (trainer.config) and from the chosen
 method's ``options_class`` (``fit --method unsupervised --help`` lists that method's flags).
 """
@@ -14,11 +16,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from stillbox_gen.boundary import OneLineParser, UsageError, guarded
+from stillbox_gen.boundary import OneLineParser, UsageError, guarded, one_line
 from stillbox_gen.index import DatasetError
 
 from .checkpoint import CheckpointError, load_checkpoint
 from .config import ConfigError
+from .errors import EXIT_NONFINITE, NonFiniteError
 from .fit_args import build_fit_config
 from .infer import InferError
 from .usage import PROG, front_door
@@ -157,7 +160,11 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if cmd is None:
             raise UsageError(f"unknown command {argv[0]!r}: choose from {', '.join(COMMANDS)}")
-        return cmd(argv[1:])
+        try:
+            return cmd(argv[1:])
+        except NonFiniteError as e:  # its own exit code: a diverged run, not bad input
+            print(f"{PROG}: error: {one_line(e)}", file=sys.stderr)
+            return EXIT_NONFINITE
 
     from stillbox_gen.config import ConfigError as GeneratorConfigError
 

@@ -14,8 +14,8 @@ stays reproducible. An explicit ``--workers N`` is used as given.
   window making), in a worker process like the real ones (``time.process_time``, so the
   renderer's own threads count), over :data:`PROBE_SCENES` scenes after a warm-up (GL
   context, every texture of the bank, one scene: costs the first scenes of a worker pay once);
-  ``s``: wall seconds per sample of the run's training step (forward, loss, backward,
-  optimiser) on the run's device, batch size, precision and threads, on a real streamed
+  ``s``: wall seconds per sample of the run's training step (:func:`trainer.step.train_step`,
+  the loop's own) on the run's device, batch size, precision and threads, on a real streamed
   batch and on copies of the models and optimiser (the run itself is untouched, RNG included),
   after :data:`STEP_WARMUP` untimed steps;
   ``u``: cores the step keeps busy (its process CPU time over its wall time: about the torch
@@ -34,7 +34,6 @@ the variance of scene costs and the bursts of chunked rendering.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
 import math
@@ -51,6 +50,7 @@ from .checkpoint import unwrap
 from .data.pairs import batch_to
 from .data.streaming import is_stream
 from .errors import ConfigError
+from .step import FiniteGuard, train_step
 
 #: Workers for a dataset on disk (``--workers auto`` on a folder): the fixed default before.
 DISK_WORKERS = 2
@@ -182,15 +182,10 @@ def measure_costs(method, models: dict, cfg, train, device: torch.device,
     batch = batch_to(default_collate([samples[i % len(samples)] for i in range(b)]), device)
     copies = {n: copy.deepcopy(unwrap(m)).train() for n, m in models.items()}
     opt = make_optimizer(copies)
-    autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if cfg.train.bf16
-                else contextlib.nullcontext())
+    guard = FiniteGuard(copies)
 
     def step():
-        with autocast:
-            loss, _ = method.training_step(copies, batch, cfg)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        train_step(method, copies, batch, cfg, opt, device, 0, guard)
 
     with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         step_s, cores_busy = time_step(step, device)

@@ -5,16 +5,23 @@ CUDA, gloo on CPU), wraps each trainable model in DDP, gives each rank its own s
 stream (:class:`trainer.data.pairs.StepSampler`), and only rank 0 validates and writes files.
 ``batch_size`` is per process.
 
+Precision (:mod:`trainer.precision`): ``--bf16`` / ``--channels-last`` left unset are decided
+for the device and the method when the run starts, recorded in ``RUN/config.json`` and printed
+on the run's first lines; with bf16, a start-up probe of torch's bf16 convolution gradient
+decides whether the smallest convolutions run in fp32.
+
 Failures (docs/safety.md): a data error (a corrupt or invalid file: ``DatasetError``, one line
 naming it) or an interrupt saves ``last.pt`` first when a step was taken, so ``--resume``
 continues from there; a resumed run drops ``metrics.csv`` rows logged after its checkpoint;
 temp files of checkpoints a killed run was writing are removed. Ground-truth pixels that are
-NaN/inf are left out of the loss and reported once on stderr with their count.
+NaN/inf are left out of the loss and reported once on stderr with their count. A NaN or inf
+in a gradient or weight (checked after every step) or in the loss stops the run at once with
+:class:`trainer.errors.NonFiniteError` (``stillbox-train`` exit code 3), before anything is
+saved: ``last.pt`` and ``best.pt`` keep the last good weights.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import signal
@@ -36,12 +43,14 @@ from .checkpoint import CheckpointError, load_checkpoint, load_models, save_chec
 from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
 from .data.streaming import is_stream, make_train_loader, train_datasets
-from .device import resolve_device, resolve_fast_path
-from .errors import ConfigError
+from .device import resolve_device
+from .errors import ConfigError, NonFiniteError
 from .feed import resolve_workers
-from .finetune import apply_phase, drop_frozen_grads, init_models, param_groups
+from .finetune import apply_phase, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
+from .precision import apply_fast_path_guard, describe, resolve_fast_path
+from .step import FiniteGuard, train_step
 
 # ----------------------------------------------------------------------------- setup helpers
 
@@ -147,8 +156,9 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     run_dir = Path(run_dir)
     rank, world, local = init_distributed(cfg.train.device)
     device = resolve_device(cfg.train.device, local)
-    # bf16 / channels_last "auto" decided for this device; config.json records the decision
-    cfg = cfg.replace(train=resolve_fast_path(cfg.train, device))
+    # bf16 / channels_last "auto" decided for this device and method; config.json records it
+    train_cfg, precision_why = resolve_fast_path(cfg.train, device, cfg.method)
+    cfg = cfg.replace(train=train_cfg)
     t = cfg.train
     if t.threads:
         torch.set_num_threads(t.threads)
@@ -175,7 +185,10 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         m.to(device)
         if t.channels_last:
             m.to(memory_format=torch.channels_last)
-    params = [p for m in models.values() for p in m.parameters()]
+    # with bf16: the kernel probe, and the smallest convolutions in fp32 where it fails
+    precision = [f"fit: {describe(t, precision_why)}"]
+    if line := apply_fast_path_guard(models, t, device):
+        precision.append(f"fit: {line}")
     optimizer = build_optimizer(param_groups(models, cfg.optim), cfg.optim, device)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps))
@@ -220,10 +233,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
               else "TensorBoard not installed: metrics.csv only")
         print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}); {tb}",
               flush=True)
-        for line in notes:  # --stabilize auto, --init (trainer.finetune.init_models)
+        for line in precision + notes:  # --stabilize auto, --init (finetune.init_models)
             print(line, flush=True)
-    autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16
-                else contextlib.nullcontext())
     bar = _progress(t.max_steps, start_step, is_main)
     lines = ProgressLines("fit", t.max_steps, "steps", initial=start_step,
                           interval=t.progress_every, enabled=None if is_main else False)
@@ -238,6 +249,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
 
     results: dict[str, float] = {}
     step = start_step
+    guard = FiniteGuard(models)  # after every step: one fused check of grads and weights
+    saved = {"last.pt": start_step if resume else None, "best.pt": None}
     _sigterm_as_interrupt()
     tick, seen = time.perf_counter(), 0
     invalid, warned = torch.zeros((), dtype=torch.int64, device=device), False
@@ -246,14 +259,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         while step < t.max_steps:
             apply_phase(models, step, cfg, set_train_mode)  # --warmup-posenet: DepthNet frozen
             batch = batch_to(next(loader), device)
-            with autocast:
-                loss, logs = method.training_step(models, batch, cfg)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            drop_frozen_grads(models, step, cfg.optim)
-            if cfg.optim.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-            optimizer.step()
+            loss, logs = train_step(method, models, batch, cfg, optimizer, device, step, guard)
             scheduler.step()
             step += 1
             seen += t.batch_size * world
@@ -265,7 +271,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
             if step % t.log_every == 0 or step == t.max_steps:
                 loss_value = float(loss.detach())
                 if not math.isfinite(loss_value):
-                    raise FloatingPointError(f"loss is {loss_value} at step {step}")
+                    raise NonFiniteError(f"step {step}: the loss is {loss_value}")
                 now = time.perf_counter()
                 scalars = {f"train/{k}": float(v) for k, v in logs.items()}
                 scalars["train/lr"] = optimizer.param_groups[-1]["lr"]  # not DepthNet's scaled
@@ -289,10 +295,14 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
                 if math.isfinite(score) and score < best:
                     best = score
                     checkpoint(run_dir / "best.pt", step, weights_only=True)
+                    saved["best.pt"] = step
             if is_main and (step % t.ckpt_every == 0 or step == t.max_steps):
                 checkpoint(run_dir / "last.pt", step)
+                saved["last.pt"] = step
         if world > 1:
             dist.barrier()  # rank 0 may still be validating / saving
+    except NonFiniteError as e:  # nothing saved: the checkpoints keep the last good weights
+        raise NonFiniteError(_non_finite_line(e, run_dir, saved, cfg)) from None
     except (KeyboardInterrupt, DatasetError):  # Ctrl-C, SIGTERM, a corrupt data file
         if is_main and step > start_step:
             checkpoint(run_dir / "last.pt", step)  # resumable from exactly here
@@ -308,6 +318,15 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
     return results
+
+
+def _non_finite_line(e: NonFiniteError, run_dir: Path, saved: dict, cfg: RunConfig) -> str:
+    """The one line of a run stopped on a non-finite value: where, what was kept, what to try."""
+    kept = ", ".join(f"{name} holds step {s}" for name, s in saved.items() if s is not None)
+    kept = f"nothing saved since; {kept}" if kept else "no checkpoint was written"
+    fast = "--fp32, " if cfg.train.bf16 else ""
+    return (f"fit stopped at {e} ({run_dir}: {kept}); try {fast}a lower --lr (this run: "
+            f"{cfg.optim.lr:g}) or --grad-clip")
 
 
 def _sigterm_as_interrupt() -> None:
