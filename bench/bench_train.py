@@ -6,8 +6,10 @@ Generates (once) a small Still Box set at 64 and 128 px, then measures:
 
 - loader: ``TrainPairs`` through the DataLoader (JPEG decode with Pillow, .npy depth, pairs,
   flips, collate) for 0/1/2 workers;
-- train step: forward + multi-scale L1 + backward + (fused) Adam on one fixed real batch, for
-  fp32 and bf16 autocast + channels_last, on the auto device (CUDA when present).
+- train step: ``fit``'s own step (:func:`trainer.step.train_step`: forward + multi-scale loss
+  + backward + (fused) Adam + the non-finite guard) on one fixed real batch, for fp32 and the
+  fast path (bf16 autocast + channels_last, with the start-up probe and, where it fails, the
+  small-convolution exclusion, as ``fit`` runs it), on the auto device (CUDA when present).
 Goal from issue 4: loader >= 3x what training consumes. Prints a table, optionally JSON.
 """
 
@@ -33,6 +35,8 @@ from trainer.data.pairs import TrainPairs, batch_to, load_sequences, train_loade
 from trainer.device import resolve_device  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
+from trainer.precision import apply_fast_path_guard  # noqa: E402
+from trainer.step import FiniteGuard, train_step  # noqa: E402
 
 
 def generate(out: Path, scenes: int) -> Path:
@@ -61,20 +65,17 @@ def train_rate(root: Path, batch: int, steps: int, bf16: bool, channels_last: bo
     method = SupervisedMethod()
     torch.manual_seed(0)
     models = {k: m.to(device) for k, m in method.build_models(cfg).items()}
+    apply_fast_path_guard(models, cfg.train, device)
     if channels_last:
         for m in models.values():
             m.to(memory_format=torch.channels_last)
     opt = build_optimizer(models["depthnet"].parameters(), cfg.optim, device)
     ds = TrainPairs(load_sequences(str(root), "train"), seed=0)
     b = batch_to(next(iter(train_loader(ds, batch, 0, seed=0))), device)
-    ctx = torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16)
+    guard = FiniteGuard(models)
 
     def step():
-        with ctx:
-            loss, _ = method.training_step(models, b, cfg)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+        train_step(method, models, b, cfg, opt, device, 0, guard)
 
     return samples_per_second(step, steps, batch, device, warmup=3)
 

@@ -18,11 +18,12 @@ normalised float tensors, ours uint8 images that the step converts).
 
 Ours: :class:`trainer.methods.supervised.SupervisedMethod.training_step` with ``fit``'s
 defaults (multi-scale L1 on log depth, BatchNorm, fused Adam), timed as ``bench_train.py``
-does, in fp32 and with the fast path (bf16 autocast + channels_last); ``auto`` is what ``fit``
-picks on this machine (:func:`trainer.device.fast_path_default`), so its row is the fp32 or
-the fast-path one. Like for like: the bench first checks that the two networks have the same
-parameter count, that the original's weights load into ours by name, and that both then give
-the same outputs (shapes and values) on the batch.
+does (:func:`trainer.step.train_step`), in fp32 and with the fast path (bf16 autocast +
+channels_last); ``auto`` is what ``fit`` picks for the supervised method on this machine
+(:func:`trainer.precision.decide_fast_path`), so its row is the fp32 or the fast-path one.
+Like for like: the bench first checks that the two networks have the same parameter count, that
+the original's weights load into ours by name, and that both then give the same outputs (shapes
+and values) on the batch.
 
 Timing: ``--repeats`` rounds, each timing every variant in turn (interleaved, so a load change
 on a shared machine hits all of them), ``--steps`` steps per variant per round after warm-up
@@ -33,7 +34,6 @@ table gives the best and the median round and the ratio ours / original.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import importlib
 import json
@@ -52,9 +52,10 @@ from bench_train import generate  # noqa: E402  (bench/bench_train.py: the same 
 
 from trainer.config import OptimConfig, RunConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, images_to_float, load_sequences, train_loader  # noqa: E402
-from trainer.device import fast_path_default  # noqa: E402
 from trainer.loop import build_optimizer  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
+from trainer.precision import decide_fast_path  # noqa: E402
+from trainer.step import FiniteGuard, train_step  # noqa: E402
 
 # The paper's command and train.py's defaults (README "Usage", util.set_arguments).
 ORIGINAL_SGD = dict(lr=0.01, momentum=0.9, dampening=0.9, weight_decay=4e-4)
@@ -118,15 +119,11 @@ class Ours:
         self.opt = build_optimizer(self.models["depthnet"].parameters(), self.cfg.optim,
                                    torch.device("cpu"))
         self.batch = batch
-        self.ctx = (torch.autocast("cpu", dtype=torch.bfloat16) if fast
-                    else contextlib.nullcontext())
+        self.guard = FiniteGuard(self.models)
 
     def step(self):
-        with self.ctx:
-            loss, _ = self.method.training_step(self.models, self.batch, self.cfg)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
+        train_step(self.method, self.models, self.batch, self.cfg, self.opt,
+                   torch.device("cpu"), 0, self.guard)
 
 
 def like_for_like(orig: Original, ours: Ours) -> dict:
@@ -174,7 +171,7 @@ def main() -> int:
     torch.set_num_threads(a.threads)
     models_mod, loss_mod = import_original(a.original.resolve())
     data = generate(a.out / "data", a.scenes)
-    auto_fast = fast_path_default(torch.device("cpu"))
+    auto_fast = decide_fast_path(torch.device("cpu"), "supervised")[0]
     res = {"torch": torch.__version__, "threads": torch.get_num_threads(),
            "batch_size": a.batch_size, "auto_fast_path_on_this_cpu": auto_fast,
            "load_avg_before": os.getloadavg()[0], "sizes": []}

@@ -8,7 +8,11 @@ median GT depth (which even knows the scale). Goal: Abs Rel <= 0.6 x the constan
 checkpoint that the validation split picked (best.pt) on the test split, which nothing saw.
 
     .venv/bin/python bench/learning_check.py --out /tmp/lc [--scenes 800] [--steps 6000]
-        [--loss log_l1|l1]
+        [--loss log_l1|l1] [--bf16] [--channels-last] [--fp32]
+
+Precision: as ``fit`` decides it (trainer/precision.py: "auto" per device and method, or
+``STILLBOX_FAST_PATH``) unless ``--bf16`` / ``--channels-last`` (force them on) or ``--fp32``
+(both off) are given; the report records what the run used.
 
 Writes ``OUT/learning_check.json`` and prints one summary line. Re-running reuses the dataset.
 """
@@ -73,14 +77,21 @@ def main() -> int:
                    help="DepthNet prediction-head init depth (0 = 2017 He init)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (1: 4-5x faster than 2 when the 2 cores are shared)")
-    p.add_argument("--bf16", action="store_true", help="bf16 autocast (training only)")
-    p.add_argument("--channels-last", action="store_true", help="channels_last memory format")
+    p.add_argument("--bf16", action="store_true", default=None,
+                   help="bf16 autocast (training only; default: as fit decides)")
+    p.add_argument("--channels-last", action="store_true", default=None,
+                   help="channels_last memory format (default: as fit decides)")
+    p.add_argument("--fp32", action="store_true", help="no bf16, no channels_last")
     p.add_argument("--no-batch-norm", action="store_true", help="DepthNet without BatchNorm")
     p.add_argument("--val-every", type=int, default=0,
                    help="validate (and maybe save best.pt) every N steps (0 = steps / 10)")
     p.add_argument("--loss", default="log_l1", choices=("l1", "log_l1"),
                    help="supervised loss (l1 = the 2017 recipe)")
     a = p.parse_args()
+    if a.fp32 and (a.bf16 or a.channels_last):
+        p.error("--fp32 turns bf16 and channels_last off: drop --bf16 / --channels-last")
+    if a.fp32:
+        a.bf16 = a.channels_last = False
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     root = generate(a.out / "data", a.scenes, a.data_seed)
@@ -101,6 +112,7 @@ def main() -> int:
     t1 = time.time()
     fit(cfg, run, resume=(run / "last.pt").is_file())
     t_train = time.time() - t1
+    used = json.loads((run / "config.json").read_text())["train"]  # auto resolved by fit
     res = evaluate(run / "best.pt", root, split="test")
     last = evaluate(run / "last.pt", root, split="test")
     base = constant_baseline(root, "test", cfg.data)
@@ -109,8 +121,8 @@ def main() -> int:
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
         "loss": a.loss, "batch_norm": not a.no_batch_norm,
         "head_init_depth": a.head_init_depth,
-        "batch_size": a.batch_size, "lr": a.lr, "bf16": a.bf16,
-        "channels_last": a.channels_last, "threads": a.threads,
+        "batch_size": a.batch_size, "lr": a.lr, "bf16": used["bf16"],
+        "channels_last": used["channels_last"], "threads": a.threads,
         "generate_s": round(t_gen, 1), "train_s": round(t_train, 1),
         "samples_per_s": round(a.steps * a.batch_size / max(t_train, 1e-9), 1),
         "split": "test", "test_pairs": res["pairs"],
