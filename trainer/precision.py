@@ -12,18 +12,20 @@ tensor arguments cast to float32) or ``with fp32():`` around a block.
 ``--channels-last`` left unset ("auto") are decided when a run starts, per device kind AND
 method, from measured step speeds (docs/training.md, one thread, interleaved):
 
-================  ==========  ============  ==========  ==========================================
-device            supervised  unsupervised  sfmlearner  measured
-================  ==========  ============  ==========  ==========================================
+================  ==========  ============  ==========  =========================================
+device            supervised  unsupervised  sfmlearner  fast path / fp32, measured
+================  ==========  ============  ==========  =========================================
 CUDA with bf16    on          on            on          not yet (bench/gpu_run.sh measures it)
-CPU, native bf16  on          off           off         1.31x (64 px), 2.03x (128 px); 0.9-1.1x
-CPU, emulated     off         off           off         0.5x and slower (every method)
-================  ==========  ============  ==========  ==========================================
+CPU, native bf16  on          off           off         supervised 1.31x (64 px), 2.03x (128 px);
+                                                        unsupervised 0.9-1.1x; sfmlearner: not
+CPU, emulated     off         off           off         0.10-0.29x (AVX2), 0.53x (AVX-512F)
+================  ==========  ============  ==========  =========================================
 
 "native bf16" = ``avx512_bf16`` or ``amx_bf16`` in /proc/cpuinfo. A method the table does not
-name gets fp32. ``STILLBOX_FAST_PATH=on|off`` replaces the table's answer (what "auto"
-becomes; explicit flags still win): the test suite sets it, so it does not depend on the
-machine it runs on. The decision is recorded in ``RUN/config.json`` and printed by ``fit``.
+name, or a device kind it has no figure for, gets fp32 (no gain measured, no risk taken).
+``STILLBOX_FAST_PATH=on|off`` replaces the table's answer (what "auto" becomes; explicit flags
+still win): the test suite sets it, so it does not depend on the machine it runs on. The
+decision is recorded in ``RUN/config.json`` and printed by ``fit``.
 
 **The torch defect** (:func:`bf16_conv_grad_ok`, :func:`guard_small_convs`). torch 2.13.0's
 CPU bf16 weight gradient of a convolution whose input is smaller than its kernel (DepthNet's
@@ -112,7 +114,7 @@ FAST_PATH_POLICY: dict[str, dict[str, bool]] = {
 _WHY = {
     "cuda_bf16": "a CUDA GPU with bf16",
     "cpu_native_bf16": "a CPU with native bf16",
-    "cpu": "a CPU without native bf16, where bf16 is emulated and slower",
+    "cpu": "a CPU without native bf16, where bf16 is emulated: 0.1-0.5x",
     "cuda": "a CUDA GPU without bf16",
 }
 
