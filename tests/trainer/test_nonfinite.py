@@ -7,8 +7,6 @@ The NaN is injected (a gradient set to NaN after backward), so this runs the sam
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 from fixtures import one_line, run, write_box_root
@@ -158,5 +156,9 @@ def test_every_command_refuses_a_nan_checkpoint_with_exit_2(nan_ckpt, box, frame
     assert not (tmp_path / "inf").exists() and not (tmp_path / "ft" / "last.pt").exists()
 
 
-def test_the_nan_exit_code_is_distinct():
-    assert EXIT_NONFINITE not in (0, 1, 2, 130) and math.isfinite(EXIT_NONFINITE)
+def test_the_nan_exit_code_is_distinct_and_documented():
+    from pathlib import Path
+
+    assert EXIT_NONFINITE not in (0, 1, 2, 130)  # ok, failed, bad input, interrupted
+    safety = (Path(__file__).resolve().parents[2] / "docs" / "safety.md").read_text()
+    assert f"| {EXIT_NONFINITE} |" in safety
