@@ -3,7 +3,7 @@
 # ~15 minutes of device time per task in all, 10 minutes per command), dry-run it on the CPU
 # first so it is known to work:
 #
-#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes, bf16 forced on (emulated: slow)
+#   bench/gpu_run.sh --dry-run [OUT]     # CPU, tiny sizes, bf16 forced on: 612 s at load ~15 on 2 cores
 #   bench/gpu_run.sh [OUT]               # the GPU run (~9 minutes; FIT_BUDGET_S to change)
 #
 # A bare GPU machine is enough: no network, no project venv, a Python that already has torch
