@@ -9,7 +9,7 @@ the name up to the first dot, its ``__key__``)::
         <key>.jpg                 # the frame's RGB, bytes as stored in the dataset (.png too)
         <key>.depth.npy           # (H, W) float32 planar z-depth, metres (np.load)
         <key>.pose.npy            # (4, 4) float64 T_world_cam, world = frame 0 of the scene
-        <key>.K.npy               # (3, 3) float64 intrinsics of the image as stored
+        <key>.intrinsics.npy      # (3, 3) float64 K of the image as stored, pixels
         <key>.json                # scene_index, frame, length, time_step, speed (m/s),
                                   #   angular_velocity (rad/s), shard, position, split
 
@@ -17,12 +17,15 @@ the name up to the first dot, its ``__key__``)::
 dataset, as in the sfmlearner export), one sample per frame; a scene's frames are consecutive
 within one tar (a scene never straddles two tars), so a reader can rebuild pairs and windows
 from a stream. Tars are deterministic (members in order, mtime 0, no owner names), written
-whole to a temp name and renamed. Read them with
-:func:`iter_samples` (stdlib only) or the ``webdataset`` package::
+whole to a temp name and renamed. Every member name is lower case: the ``webdataset`` library
+lower-cases the extensions it reads, so format 1's ``<key>.K.npy`` could not be selected by
+name there; :func:`iter_samples` still reads it (as ``intrinsics.npy``) for format 1 exports.
+Read the tars with :func:`iter_samples` (stdlib only) or the ``webdataset`` package (the
+README's snippet, run by tests/gen/test_export_wds_library.py)::
 
     import webdataset as wds
-    ds = wds.WebDataset("s3://bucket/sb64/train-{000000..000009}.tar").decode()
-    # each sample: {"__key__", "jpg": RGB array, "depth.npy", "pose.npy", "K.npy", "json"}
+    ds = (wds.WebDataset("sb64/train-{000000..000009}.tar", shardshuffle=False)
+          .decode("rgb8").to_tuple("jpg", "depth.npy", "pose.npy", "intrinsics.npy", "json"))
 """
 
 from __future__ import annotations
@@ -45,6 +48,11 @@ from .export import ExportError, check_destination
 from .preview import pick_root
 
 INDEX_FILE = "index.json"
+FORMAT_VERSION = 2  # 2: lower-case member names (intrinsics.npy); 1: <key>.K.npy
+MEMBERS = ["<key>.jpg|png", "<key>.depth.npy", "<key>.pose.npy", "<key>.intrinsics.npy",
+           "<key>.json"]
+# Format 1's member extensions, read under their format 2 names for one format version.
+LEGACY_EXTENSIONS = {"K.npy": "intrinsics.npy"}
 
 
 def sample_key(seq: Sequence, frame: int) -> str:
@@ -70,7 +78,7 @@ def sample_files(seq: Sequence, k: int, split: str) -> list[tuple[str, bytes]]:
         (f"{key}{img.suffix.lower()}", img.read_bytes()),
         (f"{key}.depth.npy", _npy_bytes(seq.load_depth(k).astype(np.float32))),
         (f"{key}.pose.npy", _npy_bytes(np.asarray(seq.poses[k], dtype=np.float64))),
-        (f"{key}.K.npy", _npy_bytes(np.asarray(seq.intrinsics, dtype=np.float64))),
+        (f"{key}.intrinsics.npy", _npy_bytes(np.asarray(seq.intrinsics, dtype=np.float64))),
         (f"{key}.json", json.dumps(meta, sort_keys=True).encode()),
     ]
 
@@ -143,18 +151,18 @@ def _write(root: ResolutionRoot, stage: Path, per_tar: int):
         counts["frames"] += n_split
         counts["tars"] += len(tars)
         splits[split] = {"tars": tars, "samples": n_split}
-    index = {"format": "stillbox-webdataset", "samples_per_tar": per_tar, "splits": splits,
+    index = {"format": "stillbox-webdataset", "format_version": FORMAT_VERSION,
+             "samples_per_tar": per_tar, "splits": splits,
              "resolution": list(first.resolution) if first else None,
-             "fov": first.hfov_deg if first else None,
-             "members": ["<key>.jpg|png", "<key>.depth.npy", "<key>.pose.npy", "<key>.K.npy",
-                         "<key>.json"]}
+             "fov": first.hfov_deg if first else None, "members": MEMBERS}
     return counts, index
 
 
 def iter_samples(tars: Iterable[str | Path]) -> Iterator[dict]:
     """Samples of the given tar files, in order: ``{"__key__": str, "<ext>": bytes, ...}``
     (extensions as in the layout: ``jpg``, ``depth.npy``, ...; decode ``.npy`` members with
-    ``np.load(io.BytesIO(b))``). Stdlib only; works on any file object tar can read."""
+    ``np.load(io.BytesIO(b))``). Format 1 tars' ``K.npy`` comes back as ``intrinsics.npy``.
+    Stdlib only; works on any file object tar can read."""
     for path in tars:
         sample: dict = {}
         with tarfile.open(path, "r|") as tar:  # a stream: no seeking (object storage)
@@ -166,6 +174,6 @@ def iter_samples(tars: Iterable[str | Path]) -> Iterator[dict]:
                     yield sample
                     sample = {}
                 sample["__key__"] = key
-                sample[ext] = tar.extractfile(member).read()
+                sample[LEGACY_EXTENSIONS.get(ext, ext)] = tar.extractfile(member).read()
         if sample:
             yield sample

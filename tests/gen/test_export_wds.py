@@ -25,6 +25,7 @@ def test_webdataset_shards_round_trip(tmp_path, capsys):
                  "--samples-per-tar", "4"]) == 0
     assert "exported 18 frames" in capsys.readouterr().out
     index = json.loads((dst / "index.json").read_text())
+    assert index["format_version"] == 2  # lower-case member names
     root = open_resolution_root(ds / "64")
     for split in ("train", "val", "test"):
         seqs = root.sequences(split)
@@ -37,13 +38,13 @@ def test_webdataset_shards_round_trip(tmp_path, capsys):
             for k in range(seq.length):
                 s = samples.pop(0)
                 assert s["__key__"] == f"{seq.shard}_{seq.position:04d}_{k:03d}"
-                assert set(s) == {"__key__", "jpg", "depth.npy", "pose.npy", "K.npy", "json"}
+                assert set(s) == {"__key__", "jpg", "depth.npy", "pose.npy", "intrinsics.npy", "json"}
                 assert s["jpg"] == seq.image_files[k].read_bytes()
                 depth = np.load(io.BytesIO(s["depth.npy"]))
                 assert depth.dtype == np.float32
                 np.testing.assert_array_equal(depth, seq.load_depth(k))
                 np.testing.assert_array_equal(np.load(io.BytesIO(s["pose.npy"])), seq.poses[k])
-                np.testing.assert_array_equal(np.load(io.BytesIO(s["K.npy"])), seq.intrinsics)
+                np.testing.assert_array_equal(np.load(io.BytesIO(s["intrinsics.npy"])), seq.intrinsics)
                 meta = json.loads(s["json"])
                 assert meta["frame"] == k and meta["split"] == split
                 assert meta["scene_index"] == seq.scene_index
