@@ -42,6 +42,7 @@ class ShardResult:
     frames: int
     bytes_written: int
     seconds: float
+    renderer: dict | None = None  # the renderer's describe(): backend and GL strings
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +226,9 @@ def generate_shard(
         )
         writers[r].publish(meta)
         written += writers[r].bytes_written
-    return ShardResult(shard_index, frames, written, time.perf_counter() - t0)
+    describe = getattr(renderer, "describe", None)
+    return ShardResult(shard_index, frames, written, time.perf_counter() - t0,
+                       describe() if describe is not None else None)
 
 
 def _original_args(cfg: GeneratorConfig) -> dict:

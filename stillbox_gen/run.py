@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from . import provenance
 from .card import write_card
 from .core.config import GeneratorConfig
 from .core.progress import DEFAULT_INTERVAL, Progress
@@ -254,6 +255,8 @@ class _RunSink:
         s.bytes_written += res.bytes_written
         s.shards_done += 1
         s.shard_seconds += res.seconds
+        if getattr(res, "renderer", None):
+            provenance.save_renderer(self.out, res.renderer)
         if report.pid:
             s.worker_memory.setdefault(report.pid, []).append((report.rss_kb, report.peak_rss_kb))
         self.bar.shard(res.frames - self._frames_counted)
@@ -371,6 +374,7 @@ def finalize(cfg: GeneratorConfig, out: Path, summary: RunSummary | None = None)
         split_lists[str(r)] = lists
     info = index.dataset_info(
         config=cfg.to_dict(), counts=counts, splits=split_lists,
+        environment=provenance.environment(out),
         created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         last_run=None if summary is None
         else {"frames": summary.frames, "seconds": round(summary.seconds, 3)})

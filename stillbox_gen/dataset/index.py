@@ -125,13 +125,15 @@ def shard_metadata(
 
 
 def dataset_info(*, config: dict, counts: dict[str, dict], splits: dict[str, dict[str, list]],
-                 created: str, last_run: dict | None) -> dict:
+                 created: str, last_run: dict | None,
+                 environment: dict | None = None) -> dict:
     """``dataset.json`` content (read back by :class:`Dataset`, checked by
     :func:`schema.dataset_info_problems`): format and versions, the resolved generator config
     (``GeneratorConfig.to_dict()``), per resolution (keys are the sizes as strings) the
     ``counts`` (``scenes``, ``shards``, ``frames``, ``split_scenes``) and the shard names of
     each split, and the run facts ``created`` (ISO 8601 UTC) and ``last_run`` (``frames``,
-    ``seconds``; None) - the only non-deterministic content of a dataset."""
+    ``seconds``; None) - the only non-deterministic content of a dataset - and
+    ``environment`` (``provenance.environment``: the renderer and library versions)."""
     from .. import FORMAT_VERSION, __version__
 
     return {
@@ -144,6 +146,7 @@ def dataset_info(*, config: dict, counts: dict[str, dict], splits: dict[str, dic
         "splits": splits,
         "created": created,
         "last_run": last_run,
+        "environment": environment,
     }
 
 

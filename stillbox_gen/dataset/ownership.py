@@ -9,7 +9,11 @@
   replaced): the split lists ``{train,val,test}.txt`` (regular files), temp files of atomic
   writes (``.<name>.tmp-<pid>``) and our shards: a real folder (not a symlink) whose
   ``metadata.json`` we wrote (``args.generator == "stillbox"``) and that holds nothing but
-  that file and the files it lists. The root folder itself goes once empty.
+  that file and the files it lists. The root folder itself goes once empty;
+- ``<out>/preview/`` (what ``stillbox-gen preview`` writes by default, describing the data being
+  replaced): its ``contact_sheet.png`` and ``scene_*.gif`` when they are regular files with a
+  PNG / GIF signature; anything else in it is the user's and kept, and the folder goes once
+  empty. A ``preview`` that is a symlink or a file is left alone (it is not in the way).
 
 Anything else in the way (a foreign file or folder in a resolution root, a ``dataset.json``
 or ``.stillbox`` that is not ours, a symlink where a folder of ours belongs) makes the run refuse
@@ -31,6 +35,9 @@ from .index import DATASET_FILE, METADATA_FILE, SPLITS
 from .writer import STATE_DIR
 
 CARD_TITLE = "# stillbox dataset"  # the first line of every card stillbox_gen.card writes
+PREVIEW_DIR = "preview"  # stillbox-gen preview's default output folder
+_PREVIEW_FILES = {".png": b"\x89PNG\r\n\x1a\n", ".gif": b"GIF8"}
+_PREVIEW_NAME = re.compile(r"^(contact_sheet\.png|scene_[A-Za-z0-9_-]+\.gif)$")
 
 _TEMP = re.compile(r"^\..+\.tmp-\d+$")
 _SPLIT_FILES = {f"{s}.txt" for s in SPLITS}
@@ -74,6 +81,18 @@ def is_our_shard(d: Path) -> bool:
             if isinstance(names, list):
                 listed.update(n for n in names if isinstance(n, str))
     return all(p.name in listed and p.is_file() and not p.is_symlink() for p in d.iterdir())
+
+
+def is_our_preview_file(p: Path) -> bool:
+    """A preview image stillbox wrote: its name, a regular file, the format's signature."""
+    if p.is_symlink() or not p.is_file() or not _PREVIEW_NAME.match(p.name):
+        return False
+    magic = _PREVIEW_FILES[p.suffix]
+    try:
+        with open(p, "rb") as f:
+            return f.read(len(magic)) == magic
+    except OSError:
+        return False
 
 
 def _ours_in_root(p: Path) -> bool:
@@ -130,6 +149,10 @@ def overwrite_plan(out: Path, resolutions) -> tuple[list[tuple[Path, str]], str 
                 return [], f"{p} was not written by stillbox-gen"
             doomed.append((p, "file" if p.is_file() else "tree"))
         doomed.append((root, "root"))
+    preview = out / PREVIEW_DIR
+    if preview.is_dir() and not preview.is_symlink():
+        doomed += [(p, "file") for p in sorted(preview.iterdir()) if is_our_preview_file(p)]
+        doomed.append((preview, "root"))
     return doomed, None
 
 

@@ -287,6 +287,11 @@ class GLContext:
         self._textures[tid] = upload_texture(gl, img, self.owner.mip_cache, self._driver())
         return self._textures[tid]
 
+    def driver_strings(self) -> tuple[str, str, str]:
+        """``(GL_VENDOR, GL_RENDERER, GL_VERSION)`` of this context (the version string names
+        the Mesa release on Mesa)."""
+        return tuple(self._driver().split(" | ", 2))
+
     def _driver(self) -> str:
         """``vendor | renderer | version`` of this context (keys the cached mipmaps)."""
         if self._driver_id is None:

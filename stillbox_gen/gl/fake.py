@@ -59,6 +59,11 @@ class FakeRenderer:
         out = [self.render(meshes, T, K, width, height) for T in poses]
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
+    def describe(self) -> dict[str, str]:
+        """Like ``PyrenderRenderer.describe``: no GL at all."""
+        return {"backend": "fake", "vendor": "stillbox", "renderer": "FakeRenderer",
+                "version": "-"}
+
     def close(self):
         self.closed = True
 

@@ -355,6 +355,15 @@ class PyrenderRenderer:
             self._frame(gl, meshes, T, K, int(width), int(height), out=(rgb[i], depth[i]))
         return rgb, depth
 
+    def describe(self) -> dict[str, str]:
+        """What rendered: ``backend`` (egl / osmesa), ``vendor``, ``renderer``, ``version``
+        (the GL strings; on Mesa the version names the Mesa release, e.g. ``4.5 (Core
+        Profile) Mesa 24.2.8``). Creates the context if needed. Recorded in dataset.json: the
+        byte-identity of a dataset holds for one renderer and driver."""
+        vendor, renderer, version = self._context().driver_strings()
+        return {"backend": self.backend, "vendor": vendor, "renderer": renderer,
+                "version": version}
+
     def stats(self) -> dict[str, int]:
         """Live GL object counts (buffers, vertex arrays, textures, framebuffers, programs) and
         cache sizes, for leak tests. Creates the context if needed."""

@@ -82,6 +82,42 @@ def test_overwrite_replaces_our_dataset_and_keeps_foreign_files_beside_it(ds, ca
     assert json.loads((ds / "dataset.json").read_text())["resolutions"] == [32]
 
 
+def test_overwrite_removes_the_old_preview_but_not_the_users_files_in_it(ds, capsys):
+    assert gen(["preview", str(ds), "--no-gif"]) == 0 and gen(["preview", str(ds)]) == 0
+    ours = sorted(p.name for p in (ds / "preview").iterdir())
+    assert "contact_sheet.png" in ours and any(n.endswith(".gif") for n in ours)
+    rc, _, err = run(gen, generate(ds, "--seed", "3", "--overwrite"), capsys)
+    assert rc == 0, err
+    assert not (ds / "preview").exists(), "the replaced dataset's preview is ours: removed"
+    # a file of the user's in preview/ (or one that only has our name) stays, with its folder
+    assert gen(["preview", str(ds), "--no-gif"]) == 0
+    (ds / "preview" / "notes.txt").write_text("mine")
+    (ds / "preview" / "scene_0000_0000.gif").write_text("not a gif")
+    rc, _, err = run(gen, generate(ds, "--seed", "4", "--overwrite"), capsys)
+    assert rc == 0, err
+    assert sorted(p.name for p in (ds / "preview").iterdir()) == ["notes.txt",
+                                                                 "scene_0000_0000.gif"]
+    assert (ds / "preview" / "notes.txt").read_text() == "mine"
+
+
+def test_dataset_json_records_the_renderer_and_library_versions(ds):
+    env = json.loads((ds / "dataset.json").read_text())["environment"]
+    assert env["renderer"] == {"backend": "fake", "vendor": "stillbox",
+                               "renderer": "FakeRenderer", "version": "-"}
+    import numpy
+    import PIL
+
+    from stillbox_gen import __version__
+    libs = env["libraries"]
+    assert libs["numpy"] == numpy.__version__ and libs["Pillow"] == PIL.__version__
+    assert libs["stillbox"] == __version__ and "simplejpeg" in libs and "OpenEXR" in libs
+    # a resumed run that renders nothing keeps the renderer the shards were made with
+    (ds / "dataset.json").unlink()
+    assert gen([str(a) for a in generate(ds)]) == 0
+    assert json.loads((ds / "dataset.json").read_text())["environment"]["renderer"] == \
+        env["renderer"]
+
+
 def test_resume_refuses_a_foreign_folder_where_a_shard_goes(tmp_path, capsys):
     out = tmp_path / "ds"
     args = generate(out, "--scenes", "4", "--scenes-per-shard", "1")

@@ -38,13 +38,15 @@ def test_webdataset_shards_round_trip(tmp_path, capsys):
             for k in range(seq.length):
                 s = samples.pop(0)
                 assert s["__key__"] == f"{seq.shard}_{seq.position:04d}_{k:03d}"
-                assert set(s) == {"__key__", "jpg", "depth.npy", "pose.npy", "intrinsics.npy", "json"}
+                assert set(s) == {"__key__", "jpg", "depth.npy", "pose.npy", "intrinsics.npy",
+                                  "json"}
                 assert s["jpg"] == seq.image_files[k].read_bytes()
                 depth = np.load(io.BytesIO(s["depth.npy"]))
                 assert depth.dtype == np.float32
                 np.testing.assert_array_equal(depth, seq.load_depth(k))
                 np.testing.assert_array_equal(np.load(io.BytesIO(s["pose.npy"])), seq.poses[k])
-                np.testing.assert_array_equal(np.load(io.BytesIO(s["intrinsics.npy"])), seq.intrinsics)
+                np.testing.assert_array_equal(np.load(io.BytesIO(s["intrinsics.npy"])),
+                                              seq.intrinsics)
                 meta = json.loads(s["json"])
                 assert meta["frame"] == k and meta["split"] == split
                 assert meta["scene_index"] == seq.scene_index
