@@ -3,7 +3,8 @@
 ``generate --overwrite`` deletes only these, everything else is the user's:
 
 - ``<out>/dataset.json`` when it is our index (a JSON object with ``"format": "stillbox"``),
-  ``<out>/README.md`` when it is our dataset card (its first line is ``# stillbox dataset``);
+  ``<out>/README.md`` when it is our dataset card (its title, after the YAML header, is
+  ``# stillbox dataset``);
 - ``<out>/.stillbox/`` (run state: config, lock, staging), when it is a real folder;
 - in each resolution root ``<out>/<res>/`` (the config's resolutions and those of the run being
   replaced): the split lists ``{train,val,test}.txt`` (regular files), temp files of atomic
@@ -30,11 +31,10 @@ import re
 import shutil
 from pathlib import Path
 
-from ..card import CARD_FILE
+from .card_parts import CARD_FILE, CARD_TITLE, strip_header
 from .index import DATASET_FILE, METADATA_FILE, SPLITS
 from .writer import STATE_DIR
 
-CARD_TITLE = "# stillbox dataset"  # the first line of every card stillbox_gen.card writes
 PREVIEW_DIR = "preview"  # stillbox-gen preview's default output folder
 _PREVIEW_FILES = {".png": b"\x89PNG\r\n\x1a\n", ".gif": b"GIF8"}
 _PREVIEW_NAME = re.compile(r"^(contact_sheet\.png|scene_[A-Za-z0-9_-]+\.gif)$")
@@ -56,11 +56,15 @@ def is_our_index(path: Path) -> bool:
 
 
 def is_our_card(path: Path) -> bool:
+    """A card stillbox wrote: its first line after the optional ``---`` YAML header is
+    :data:`CARD_TITLE` (cards before the header had it as their first line)."""
     try:
-        with open(path, encoding="utf-8") as f:
-            return not path.is_symlink() and f.readline().rstrip("\n") == CARD_TITLE
+        if path.is_symlink() or path.stat().st_size > 64 << 20:
+            return False
+        text = path.read_text(encoding="utf-8")
     except (OSError, ValueError):
         return False
+    return strip_header(text).split("\n", 1)[0] == CARD_TITLE
 
 
 def is_our_shard(d: Path) -> bool:

@@ -42,7 +42,9 @@ import numpy as np
 
 from ..core.progress import bar
 from ..core.safepath import ensure_inside, is_inside, remove_stale, resolve_inside
+from ..dataset.card_parts import CARD_FILE
 from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence, split_list_text
+from ..dataset.ownership import is_our_card
 from ..world.geometry import quat_from_matrix
 from .preview import pick_root
 
@@ -68,7 +70,8 @@ def foreign_entry(dst: Path) -> Path | None:
     for p in sorted(dst.iterdir()):
         if p.is_symlink():
             return p
-        if p.is_file() and (p.name in {f"{s}.txt" for s in SPLITS} or _WDS_FILE.match(p.name)):
+        if p.is_file() and (p.name in {f"{s}.txt" for s in SPLITS} or _WDS_FILE.match(p.name)
+                            or (p.name == CARD_FILE and is_our_card(p))):
             continue
         if not p.is_dir():
             return p
@@ -119,7 +122,8 @@ def export_sfmlearner(src: str | Path, dst: str | Path, *, resolution: int | Non
         created = created.parent
     stage.mkdir(parents=True)
     try:
-        counts = _write(root, stage, link)
+        counts, lists = _write(root, stage, link)
+        (stage / CARD_FILE).write_text(_card(root, counts, lists, link), encoding="utf-8")
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(stage, dst)
@@ -129,20 +133,71 @@ def export_sfmlearner(src: str | Path, dst: str | Path, *, resolution: int | Non
     return counts
 
 
-def _write(root: ResolutionRoot, stage: Path, link: str) -> dict[str, int]:
+def _write(root: ResolutionRoot, stage: Path, link: str):
+    """Write the scene folders and split lists: (counts, split -> scene folder names)."""
     counts: dict[str, int] = {"frames": 0}
+    lists: dict[str, list[str]] = {}
+    first = None
     for split in SPLITS:
         if not (root.path / f"{split}.txt").is_file():
             continue
         names = []
         for shard in bar(root.shards(split), desc=f"export {split}", unit="shard"):
             for seq in root.iter_shard(shard):
+                first = first or (seq.resolution, seq.hfov_deg,
+                                  seq.image_files[0].suffix.lower() if seq.length else ".jpg")
                 names.append(scene_folder_name(seq))
                 counts["frames"] += _write_scene(seq, stage / names[-1], link)
         if names or split != "test":
             (stage / f"{split}.txt").write_text(split_list_text(names))
             counts[split] = len(names)
-    return counts
+            lists[split] = names
+    return counts, (lists, first)
+
+
+def _card(root: ResolutionRoot, counts: dict, written, link: str) -> str:
+    """The export's dataset card (:mod:`.export_card`)."""
+    from .export_card import export_card
+
+    lists, first = written
+    (w, h), fov, ext = first if first else ((0, 0), 0.0, ".jpg")
+    configs = [{"config_name": str(w), "data_files": [
+        {"split": s, "path": [f"{n}/*{ext}" for n in names]}
+        for s, names in lists.items() if names]}] if first else []
+    for c in configs:
+        c["drop_labels"] = True
+    rows = [f"| {s} | {counts[s]} |" for s in lists]
+    structure = [
+        f"SfMLearner-style sequence folders, {w}x{h} px, {fov:g}° horizontal field of view, "
+        f"{counts['frames']} frames:", "",
+        "| split | scenes |", "|---|---:|", *rows, "",
+        "```",
+        "README.md                    this card",
+        "train.txt val.txt test.txt   scene folder names, one per line",
+        f"<shard>_<pos>/000000{ext} ... the frames",
+        "<shard>_<pos>/000000.npy ... (H, W) float32 z-depth of the same-name frame, metres",
+        "<shard>_<pos>/cam.txt        K (3 rows of 3), pixels",
+        "<shard>_<pos>/poses.txt      per frame 12 numbers: row-major 3x4 [R | t] of "
+        "T_world_cam, metres",
+        "<shard>_<pos>/orientation.txt  per frame the w x y z quaternion of R_world_cam",
+        "```",
+    ]
+    fields = [
+        "- `poses.txt`: `T_world_cam` (camera to world), world = the camera frame of frame 0 "
+        "(line 1 is `[I | 0]`); `T_i_j = inv(T_world_cam[i]) @ T_world_cam[j]`.",
+        "- Camera frame: OpenCV axes, x right, y down, z forward; SI units (metres).",
+        "- Depth: planar z-depth along the optical axis, float32 metres (not range).",
+        "- `cam.txt`: `f = W / (2 tan(hfov/2))`, principal point `(W/2, H/2)`.",
+    ]
+    reading = [
+        "`trainer.data.sequences.FolderSequences` of the stillbox package reads this folder; "
+        "SfmLearner-Pytorch's `SequenceFolder` reads `cam.txt` and the frames. The header's "
+        "`configs` give the Hub's viewer the frames of each split.",
+    ]
+    return export_card(root, layout="SfMLearner-layout export", configs=configs,
+                       command=f"stillbox-gen export DIR --to DST --format sfmlearner --link "
+                               f"{link}", n_examples=counts["frames"], structure=structure,
+                       fields=fields, reading=reading)
 
 
 def _place(src: Path, dst: Path, link: str) -> None:

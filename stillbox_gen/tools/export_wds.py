@@ -43,6 +43,7 @@ import numpy as np
 
 from ..core.progress import bar
 from ..core.safepath import ensure_inside, remove_stale
+from ..dataset.card_parts import CARD_FILE
 from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence
 from .export import ExportError, check_destination
 from .preview import pick_root
@@ -109,6 +110,7 @@ def export_webdataset(src: str | Path, dst: str | Path, *, resolution: int | Non
     try:
         counts, index = _write(root, stage, samples_per_tar)
         (stage / INDEX_FILE).write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
+        (stage / CARD_FILE).write_text(_card(root, index, samples_per_tar), encoding="utf-8")
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(stage, dst)
@@ -156,6 +158,61 @@ def _write(root: ResolutionRoot, stage: Path, per_tar: int):
              "resolution": list(first.resolution) if first else None,
              "fov": first.hfov_deg if first else None, "members": MEMBERS}
     return counts, index
+
+
+def _card(root: ResolutionRoot, index: dict, per_tar: int) -> str:
+    """The export's dataset card (:mod:`.export_card`): ``configs`` = the tars per split,
+    what ``datasets.load_dataset`` and the Hub read."""
+    from .export_card import export_card
+
+    splits = index["splits"]
+    res = index["resolution"] or [0, 0]
+    configs = [{"config_name": str(res[0]), "data_files": [
+        {"split": s, "path": f"{s}-*.tar"} for s, v in splits.items() if v["tars"]]}]
+    n = sum(v["samples"] for v in splits.values())
+    last = max(len(splits.get("train", {}).get("tars", [])) - 1, 0)
+    structure = [
+        f"WebDataset tar shards, one sample per frame, {res[0]}x{res[1]} px, "
+        f"{index['fov'] or 0:g}° horizontal field of view, whole scenes per tar (at most "
+        f"{per_tar} samples); a sample's members share the key `<shard>_<pos>_<frame>`:", "",
+        "| split | samples | tars |", "|---|---:|---:|",
+        *[f"| {s} | {v['samples']} | {len(v['tars'])} |" for s, v in splits.items()], "",
+        "```",
+        "README.md, index.json        this card; splits -> tar names, sample counts",
+        "<split>-000000.tar ...",
+        "  <key>.jpg                  RGB as stored (.png if stored so)",
+        "  <key>.depth.npy            (H, W) float32 planar z-depth, metres",
+        "  <key>.pose.npy             (4, 4) float64 T_world_cam",
+        "  <key>.intrinsics.npy       (3, 3) float64 K, pixels",
+        "  <key>.json                 scene_index, frame, length, time_step, speed, "
+        "angular_velocity, shard, position, split",
+        "```",
+    ]
+    fields = [
+        "- `pose.npy`: `T_world_cam` (camera to world), world = the camera frame of the scene's "
+        "frame 0, OpenCV camera axes (x right, y down, z forward), metres.",
+        "- `depth.npy`: planar z-depth along the optical axis (not range), float32 metres.",
+        "- `intrinsics.npy`: `f = W / (2 tan(hfov/2))`, principal point `(W/2, H/2)`, pixels.",
+        "- `json`: `speed` (m/s, world frame), `angular_velocity` (rad/s: `R_world_cam(t) = "
+        "exp(t [w]x)`), `time_step` (s), `frame` (index in the scene), `scene_index`.",
+    ]
+    reading = [
+        "```python",
+        "import webdataset as wds",
+        f"ds = (wds.WebDataset(\"pipe:cat train-{{000000..{last:06d}}}.tar\", "
+        "shardshuffle=False)",
+        "      .decode(\"rgb8\").to_tuple(\"jpg;png\", \"depth.npy\", \"pose.npy\", "
+        "\"intrinsics.npy\", \"json\"))",
+        "```",
+        "",
+        "From object storage: `pipe:aws s3 cp s3://bucket/<path>/train-{...}.tar -` (the library "
+        "has no `s3://` handler). Hugging Face: `datasets.load_dataset(\"webdataset\", "
+        "data_files={\"train\": \"train-*.tar\"})`, or this folder with the `configs` above.",
+    ]
+    return export_card(root, layout="WebDataset export", configs=configs,
+                       command=f"stillbox-gen export DIR --to DST --format webdataset "
+                               f"--samples-per-tar {per_tar}", n_examples=n,
+                       structure=structure, fields=fields, reading=reading)
 
 
 def iter_samples(tars: Iterable[str | Path]) -> Iterator[dict]:
