@@ -5,6 +5,8 @@ Flags are derived from the config dataclasses and from the chosen method's optio
 --help`` lists that method's flags). Where the settings start from, before the flags given:
 
 - ``--resume``: ``RUN/config.json`` (the run in ``--out`` continues);
+  its paths (data root, ``--init``) are found from any current folder and after the run and
+  its data moved together (:mod:`trainer.run_paths`);
 - ``--config FILE``: a run config (a run's ``config.json``, or any RunConfig JSON): a new run
   with the same settings, so ``fit --config A/config.json --out B`` repeats run A and
   ``B/config.json`` equals ``A/config.json``;
@@ -30,6 +32,7 @@ from .data.pairs import load_sequences
 from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
 from .methods import DEFAULT_METHOD, METHODS, options_class
+from .run_paths import resolve_saved
 
 PROG = "stillbox-train"
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
@@ -96,7 +99,8 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                          f"{run_dir} with its own config.json: give one of them")
     source = saved if resume else (Path(known.config) if known.config else None)
     if source is not None:
-        base = RunConfig.from_dict(read_json_object(source, "the run config", ConfigError))
+        saved_cfg = read_json_object(source, "the run config", ConfigError)
+        base = RunConfig.from_dict(resolve_saved(saved_cfg, source.parent))
         if known.method and known.method != base.method:
             what = f"{run_dir} is a {base.method} run" if resume else \
                 f"{source} is a {base.method} config"

@@ -29,6 +29,7 @@ from .data.sequences import SequenceSample
 from .device import resolve_device
 from .eval.evaluate import load_for_eval
 from .logging_utils import colorize
+from .run_paths import both_ways
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 
@@ -155,7 +156,9 @@ def infer(checkpoint: str | Path, images: str | Path, displacement: float, out: 
             np.save(out / f"{stem}.npy", dmap.astype(np.float32))
             _save_png(out / f"{stem}.png", colorize(dmap))
             written.append(out / f"{stem}.npy")
-    info = {"checkpoint": str(checkpoint), "images": str(images), "frames": len(frames),
+    (ck_abs, ck_rel), (im_abs, im_rel) = both_ways(checkpoint, out), both_ways(images, out)
+    info = {"checkpoint": ck_abs, "images": im_abs, "frames": len(frames),
+            "relative_paths": {"checkpoint": ck_rel, "images": im_rel},  # to this folder
             "method": cfg.method, "frame_shift": shift,
             "displacement_per_frame_m": float(displacement), "pair_displacement_m": pair_m,
             "scale": ("pair displacement / the pose network's |t| (frame k - shift vs k)"

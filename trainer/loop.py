@@ -42,6 +42,7 @@ from .feed import resolve_workers
 from .finetune import apply_phase, drop_frozen_grads, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
+from .run_paths import write_run_config
 
 # ----------------------------------------------------------------------------- setup helpers
 
@@ -212,7 +213,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         remove_stale(run_dir, ".*.pt.tmp*")  # checkpoints a killed run was writing
-        (run_dir / "config.json").write_text(cfg.to_json())
+        write_run_config(cfg, run_dir)  # paths absolute and relative to the run (run_paths)
     logger = RunLogger(run_dir, enabled=is_main, keep_until=start_step)
     logger.text("config", f"```json\n{cfg.to_json()}```")
     if is_main:

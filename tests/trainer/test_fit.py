@@ -218,12 +218,17 @@ def test_best_pt_is_weights_only_and_export_weights(tiny_run, tmp_path, capsys):
 
 def test_fit_config_repeats_a_run(tiny_run, tmp_path, capsys):
     """``fit --config RUN/config.json``: a new run with the run's settings (its config.json is
-    the same file and, seeded and single-threaded, it trains the same weights); flags given
+    the same config, its relative paths relative to its own folder, and, seeded and
+    single-threaded, it trains the same weights); flags given
     override; a different --method, or --resume beside it, is refused in one line."""
     saved = tiny_run / "config.json"
     again = tmp_path / "again"
     assert main(["fit", "--config", str(saved), "--out", str(again)]) == 0
-    assert (again / "config.json").read_bytes() == saved.read_bytes()
+    # the same config; only the paths relative to each run folder differ (trainer.run_paths)
+    a_cfg, b_cfg = (json.loads(p.read_text()) for p in (saved, again / "config.json"))
+    a_rel, b_rel = a_cfg.pop("relative_paths"), b_cfg.pop("relative_paths")
+    assert a_cfg == b_cfg and a_rel.keys() == b_rel.keys() == {"data.root"}
+    assert (tiny_run / a_rel["data.root"]).resolve() == (again / b_rel["data.root"]).resolve()
     a, b = (load_checkpoint(r / "last.pt")["models"]["depthnet"] for r in (tiny_run, again))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     more = tmp_path / "more"
@@ -231,6 +236,7 @@ def test_fit_config_repeats_a_run(tiny_run, tmp_path, capsys):
                  "--no-flips"]) == 0
     got, want = (json.loads((r / "config.json").read_text()) for r in (more, tiny_run))
     want["train"]["max_steps"], want["options"]["flips"] = 1, False
+    got.pop("relative_paths"), want.pop("relative_paths")
     assert got == want
     capsys.readouterr()
     assert main(["fit", "--config", str(saved), "--out", str(tmp_path / "x"), "--method",
