@@ -61,6 +61,23 @@ def one_line(exc: BaseException) -> str:
     return lines[0].strip()
 
 
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no real stdout (tests capture it)
+        pass
+
+
+def flush_stdout() -> None:
+    """Flush stdout; a reader that went away (``| head``) is no error: stdout then points at
+    /dev/null, so the interpreter's last flush does not fail again ("Broken pipe")."""
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _silence_stdout()
+
+
 def guarded(prog: str, argv: list[str], body: Callable[[], int], *,
             expected: tuple[type[BaseException], ...], interrupted: str,
             failed_names: tuple[str, ...] = ()) -> int:
@@ -68,13 +85,23 @@ def guarded(prog: str, argv: list[str], body: Callable[[], int], *,
     module docstring). ``failed_names``: exception class names reported as plain errors with
     exit code 1 (e.g. ``RendererUnavailable``); ``interrupted``: the Ctrl-C message."""
     try:
-        return body()
+        code = body()
+        sys.stdout.flush()  # inside the guard: a closed pipe is seen here, not at exit
+        return code
+    except SystemExit:  # argparse's --help / usage errors: keep their code, flush quietly
+        flush_stdout()
+        raise
     except expected as e:
         print(f"{prog}: error: {one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print(f"{prog}: {interrupted}", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`... --print-config | head`): what it wanted was delivered.
+        # Point stdout at /dev/null so the interpreter's last flush does not fail again.
+        _silence_stdout()
+        return EXIT_OK
     except Exception as e:  # noqa: BLE001 - the boundary: one line, never a traceback
         if isinstance(e, OSError) or type(e).__name__ in failed_names:
             print(f"{prog}: error: {one_line(e)}", file=sys.stderr)

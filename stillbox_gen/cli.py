@@ -213,11 +213,12 @@ def _run_stats(args: argparse.Namespace) -> int:
         except ImportError:
             raise UsageError("stats --out draws stats.png with matplotlib: "
                              "pip install matplotlib") from None
-    from tqdm import tqdm
+    from .core.progress import bar as progress_bar
 
     n = len(root.sequences(args.split))
     total = n if args.max_scenes == 0 else min(n, args.max_scenes)
-    with tqdm(total=total, unit="scene", disable=args.quiet, leave=False) as bar:
+    # a bar on a terminal only: a redirected log gets no carriage returns
+    with progress_bar(total=total, unit="scene", desc="stats", quiet=args.quiet) as bar:
         try:
             stats = dataset_stats(root, split=args.split, max_scenes=args.max_scenes,
                                   frame_step=args.frame_step, progress=bar.update)

@@ -54,12 +54,50 @@ def test_train_without_torch_says_how_to_install_it():
     res = run_py("import sys; sys.modules['torch'] = None\n"
                  "from trainer.entry import main\n"
                  "sys.exit(main(['fit', '--data', 'x', '--out', 'y']))")
-    assert res.returncode == 1
+    assert res.returncode == 2  # a bad environment is exit 2, like bad input
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install torch==2.13.0" in lines[0], res.stderr
+    assert "--index-url https://download.pytorch.org/whl/cpu" in lines[0]
     assert "Traceback" not in res.stderr
     # --help and --version need no torch
     res = run_py("import sys; sys.modules['torch'] = None\n"
                  "from trainer.entry import main\n"
                  "sys.exit(main(['--help']) + main(['--version']))")
     assert res.returncode == 0 and "export-weights" in res.stdout, res.stderr
+
+
+@pytest.mark.parametrize("prog,args", [
+    ("stillbox_gen", ["generate", "--preset", "tiny", "--out", "x", "--print-config"]),
+    ("stillbox_gen", ["--help"]),
+    ("trainer", ["--help"]),
+])
+def test_a_closed_pipe_is_no_error(prog, args):
+    """``... --print-config | head``: the reader is gone before we write; exit 0, nothing on
+    stderr (no "Broken pipe", no traceback)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", prog, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env, cwd=ROOT)
+    proc.stdout.close()  # before the interpreter has even started: every write is EPIPE
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and err == b"", err
+
+
+def test_stats_writes_no_carriage_returns_into_a_log(tmp_path):
+    from fixtures import generate
+
+    ds = generate(tmp_path / "ds", "--preset", "tiny", "--scenes", "4", "--frames", "2",
+                  "--set", "output.split_fractions=1,0,0", renderer="fake")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    res = subprocess.run([sys.executable, "-m", "stillbox_gen", "stats", str(ds)],
+                         capture_output=True, env=env, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert b"\r" not in res.stdout + res.stderr and b"median" in res.stdout
+
+
+def test_infer_help_says_what_frames_it_needs(capsys):
+    from trainer.cli import main as cli_main
+
+    with pytest.raises(SystemExit):
+        cli_main(["infer", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "must be stabilised" in out and "field of view" in out and "90 deg" in out

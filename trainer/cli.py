@@ -91,7 +91,12 @@ def cmd_eval(argv: list[str]) -> int:
 
 
 def cmd_infer(argv: list[str]) -> int:
-    p = _parser("infer", "Metric depth for a folder of frames.")
+    p = _parser("infer", "Metric depth for a folder of frames. The frames must be stabilised "
+                "(little rotation between the frames of a pair: DepthNet reads depth from "
+                "translation only) and shot at the field of view the checkpoint was trained "
+                "on (90 deg horizontal for Still Box data; crop or resize other footage to "
+                "it): depth is scaled by --displacement, and a different field of view "
+                "changes the disparity a depth gives.")
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--images", required=True, help="folder of frames (name order)")
     p.add_argument("--displacement", type=float, required=True,

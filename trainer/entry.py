@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import sys
 
+from stillbox_gen.boundary import EXIT_USAGE, flush_stdout
+
 from .usage import PROG, front_door
 
-TORCH_INSTALL = "pip install torch==2.13.0"
+TORCH_INSTALL = "pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu"
 
 
 def torch_missing() -> bool:
@@ -23,14 +25,19 @@ def torch_missing() -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    code = front_door(argv)
-    if code is not None:
-        return code
+    try:
+        code = front_door(argv)
+        if code is not None:
+            flush_stdout()  # `stillbox-train --help | head`: no "Broken pipe"
+            return code
+    except BrokenPipeError:
+        flush_stdout()
+        return 0
     if torch_missing():
         print(f"{PROG}: error: PyTorch is not installed; install it with `{TORCH_INSTALL}` "
-              "(the CPU build; pin it, an unpinned torch pulls a multi-GB CUDA build)",
+              "(the CPU build; without --index-url PyPI gives the CUDA build)",
               file=sys.stderr)
-        return 1
+        return EXIT_USAGE  # a bad environment, like bad input: exit 2
     from .cli import main as cli_main
 
     return cli_main(argv)
