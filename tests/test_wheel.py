@@ -1,7 +1,8 @@
 """The wheel is the product: build it, install it into a fresh venv the way the README says
-(torch==2.13.0 first, pyrender with --no-deps, then the wheel with its `train` extra), and use
-it from a folder outside the source tree: doctor, generate --preset tiny, verify, fit a few
-steps, eval, preview. Nothing of the checkout is importable there.
+(torch==2.13.0 first, then the wheel with its `train` extra; no pyrender: it is the optional
+`pyrender` extra), check that `pip check` is clean, and use it from a folder outside the
+source tree: doctor, generate --preset tiny, verify, fit a few steps, eval, preview. Nothing of
+the checkout is importable there.
 
 Measured on the shared 2-core machine (load ~2.5): build + installs 65 s, all 156 s (pip's
 cache and the torch wheel on disk; --no-compile skips writing .pyc files, which Python makes
@@ -23,7 +24,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TORCH = "torch==2.13.0"
-PYRENDER = "pyrender==0.1.45"
 
 pytestmark = [pytest.mark.slow, pytest.mark.wheel]
 
@@ -77,9 +77,16 @@ def test_wheel_installs_and_works_outside_the_checkout(tmp_path):
     sh(sys.executable, "-m", "venv", venv, cwd=tmp_path, env=env)
     pip = [venv / "bin" / "python", "-m", "pip", "install", "-q", "--no-compile"]
     sh(*pip, TORCH, cwd=tmp_path, env=env)  # first and pinned (README, Makefile)
-    sh(*pip, "--no-deps", PYRENDER, cwd=tmp_path, env=env)
     sh(*pip, f"{wheel}[train]", cwd=tmp_path, env=env)
     installed = time.perf_counter() - t0
+    # an honest install: every requirement of every installed package is met
+    check = subprocess.run([venv / "bin" / "python", "-m", "pip", "check"], cwd=tmp_path,
+                           env=env, capture_output=True, text=True)
+    assert check.returncode == 0, f"pip check:\n{check.stdout}{check.stderr}"
+    assert "No broken requirements found" in check.stdout
+    res = subprocess.run([venv / "bin" / "python", "-c", "import pyrender"], cwd=tmp_path,
+                         env=env, capture_output=True)
+    assert res.returncode != 0, "pyrender got installed: it is an optional extra"
 
     work = tmp_path / "work"  # outside the source tree, nothing of it on the path
     work.mkdir()

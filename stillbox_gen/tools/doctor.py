@@ -20,7 +20,9 @@ import time
 from dataclasses import dataclass
 from importlib import metadata
 
-PACKAGES = [("numpy", True), ("PyOpenGL", True), ("pyrender", True), ("trimesh", True),
+# pyrender and PyOpenGL are optional: stillbox renders through its own ctypes GL layer; they
+# serve only the pyrender fallback (STILLBOX_GL_CONTEXT=pyrender) and the stock comparison.
+PACKAGES = [("numpy", True), ("PyOpenGL", False), ("pyrender", False), ("trimesh", True),
             ("pillow", True), ("simplejpeg", True), ("OpenEXR", False), ("tqdm", True),
             ("ray", False)]
 PROBE_SIZE = 128
@@ -172,17 +174,23 @@ def diagnose(render: bool = True, all_devices: bool = False) -> tuple[list[Findi
         if vers[name] is None:
             level = "FAIL" if required else "info"
             why = "required" if required else "optional"
-            fix = {"pyrender": "pip install --no-deps pyrender==0.1.45 (it pins PyOpenGL==3.1.0)",
+            fix = {"pyrender": "pip install pyrender==0.1.45 scipy (the pyrender extra; only "
+                               "for the pyrender fallback, STILLBOX_GL_CONTEXT=pyrender, and "
+                               "the stock comparison bench)",
+                   "PyOpenGL": "pip install pyrender==0.1.45 (it brings PyOpenGL; only for "
+                               "the pyrender fallback)",
                    "ray": "pip install 'ray[default]' (for --executor ray)",
                    "simplejpeg": "pip install simplejpeg (the default JPEG encoder; or "
                                  "generate with --jpeg-encoder pillow)"}.get(
                        name, f"pip install {name}")
             found.append(Finding(level, f"{name} not installed ({why})", fix))
     if vers["PyOpenGL"] and _version_tuple(vers["PyOpenGL"]) < (3, 1, 4):
-        found.append(Finding("warn", f"PyOpenGL {vers['PyOpenGL']} lacks "
-                                     "OSMesaCreateContextAttribs (OSMesa cannot work)",
-                             "pip install 'PyOpenGL>=3.1.7' (pyrender pins 3.1.0: install pyrender "
-                             "with --no-deps)"))
+        found.append(Finding("info", f"PyOpenGL {vers['PyOpenGL']} lacks "
+                                     "OSMesaCreateContextAttribs: the pyrender fallback cannot "
+                                     "use OSMesa (stillbox's own OSMesa path needs no PyOpenGL)",
+                             "only if you need that fallback: pip install --no-deps "
+                             "pyrender==0.1.45 'PyOpenGL>=3.1.7' (pip check then reports "
+                             "pyrender's PyOpenGL==3.1.0 pin)"))
     if vers["numpy"] and _version_tuple(vers["numpy"]) >= (2,):
         found.append(Finding("info", f"numpy {vers['numpy']}: pyrender's np.infty is shimmed by "
                                      "stillbox (nothing to do)"))
