@@ -149,9 +149,14 @@ def _run_doctor(args: argparse.Namespace) -> int:
 def _add_export(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", type=Path, help="dataset folder or resolution root")
     p.add_argument("--to", type=Path, required=True, help="destination folder (created)")
-    p.add_argument("--format", choices=["sfmlearner", "webdataset"], default="sfmlearner",
+    p.add_argument("--format", choices=["sfmlearner", "webdataset", "gltf"],
+                   default="sfmlearner",
                    help="sfmlearner: one folder per scene, cam.txt, poses.txt, .npy depth; "
-                        "webdataset: tar shards of samples (RGB, depth, pose, K per frame)")
+                        "webdataset: tar shards of samples (RGB, depth, pose, K per frame); "
+                        "gltf: one scene (box, textured primitives, camera path) as "
+                        "scene_<I>.glb for a 3-D viewer")
+    p.add_argument("--scene", type=int, metavar="I",
+                   help="gltf: the global scene index to export (default: the first scene)")
     p.add_argument("--samples-per-tar", type=int, default=1000, metavar="N",
                    help="webdataset: frames per tar file (whole scenes; default 1000)")
     p.add_argument("--resolution", type=int, help="which resolution (default: the smallest)")
@@ -163,6 +168,15 @@ def _add_export(p: argparse.ArgumentParser) -> None:
 def _run_export(args: argparse.Namespace) -> int:
     from .tools.export import export_sfmlearner
 
+    if args.scene is not None and args.format != "gltf":
+        raise UsageError(f"--scene {args.scene} is for --format gltf (one scene)")
+    if args.format == "gltf":
+        from .tools.export_gltf import export_gltf
+
+        path = export_gltf(args.dir, args.to, resolution=args.resolution, scene=args.scene,
+                           overwrite=args.overwrite)
+        print(f"exported {path.name} to {args.to}")
+        return EXIT_OK
     if args.format == "webdataset":
         from .tools.export_wds import export_webdataset
 

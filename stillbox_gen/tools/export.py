@@ -60,8 +60,9 @@ def scene_folder_name(seq: Sequence) -> str:
     return f"{seq.shard.replace('/', '_')}_{seq.position:04d}"
 
 
+#: the files at the top of a webdataset or gltf export
+_WDS_FILE = re.compile(r"^((train|val|test)-\d{6}\.tar|index\.json|scene_\d{6}\.glb)$")
 #: what an export writes inside a scene folder (anything else in ``dst`` is not ours)
-_WDS_FILE = re.compile(r"^((train|val|test)-\d{6}\.tar|index\.json)$")  # webdataset export
 _EXPORT_FILE = re.compile(r"^(\d{6}\.[A-Za-z0-9]+|cam\.txt|poses\.txt|orientation\.txt)$")
 
 
