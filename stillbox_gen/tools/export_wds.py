@@ -9,7 +9,7 @@ the name up to the first dot, its ``__key__``)::
         <key>.jpg                 # the frame's RGB, bytes as stored in the dataset (.png too)
         <key>.depth.npy           # (H, W) float32 planar z-depth, metres (np.load)
         <key>.pose.npy            # (4, 4) float64 T_world_cam, world = frame 0 of the scene
-        <key>.K.npy               # (3, 3) float64 intrinsics of the image as stored
+        <key>.intrinsics.npy      # (3, 3) float64 K of the image as stored, pixels
         <key>.json                # scene_index, frame, length, time_step, speed (m/s),
                                   #   angular_velocity (rad/s), shard, position, split
 
@@ -17,12 +17,15 @@ the name up to the first dot, its ``__key__``)::
 dataset, as in the sfmlearner export), one sample per frame; a scene's frames are consecutive
 within one tar (a scene never straddles two tars), so a reader can rebuild pairs and windows
 from a stream. Tars are deterministic (members in order, mtime 0, no owner names), written
-whole to a temp name and renamed. Read them with
-:func:`iter_samples` (stdlib only) or the ``webdataset`` package::
+whole to a temp name and renamed. Every member name is lower case: the ``webdataset`` library
+lower-cases the extensions it reads, so format 1's ``<key>.K.npy`` could not be selected by
+name there; :func:`iter_samples` still reads it (as ``intrinsics.npy``) for format 1 exports.
+Read the tars with :func:`iter_samples` (stdlib only) or the ``webdataset`` package (the
+README's snippet, run by tests/gen/test_export_wds_library.py)::
 
     import webdataset as wds
-    ds = wds.WebDataset("s3://bucket/sb64/train-{000000..000009}.tar").decode()
-    # each sample: {"__key__", "jpg": RGB array, "depth.npy", "pose.npy", "K.npy", "json"}
+    ds = (wds.WebDataset("sb64/train-{000000..000009}.tar", shardshuffle=False)
+          .decode("rgb8").to_tuple("jpg", "depth.npy", "pose.npy", "intrinsics.npy", "json"))
 """
 
 from __future__ import annotations
@@ -40,11 +43,17 @@ import numpy as np
 
 from ..core.progress import bar
 from ..core.safepath import ensure_inside, remove_stale
+from ..dataset.card_parts import CARD_FILE
 from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence
 from .export import ExportError, check_destination
 from .preview import pick_root
 
 INDEX_FILE = "index.json"
+FORMAT_VERSION = 2  # 2: lower-case member names (intrinsics.npy); 1: <key>.K.npy
+MEMBERS = ["<key>.jpg|png", "<key>.depth.npy", "<key>.pose.npy", "<key>.intrinsics.npy",
+           "<key>.json"]
+# Format 1's member extensions, read under their format 2 names for one format version.
+LEGACY_EXTENSIONS = {"K.npy": "intrinsics.npy"}
 
 
 def sample_key(seq: Sequence, frame: int) -> str:
@@ -70,7 +79,7 @@ def sample_files(seq: Sequence, k: int, split: str) -> list[tuple[str, bytes]]:
         (f"{key}{img.suffix.lower()}", img.read_bytes()),
         (f"{key}.depth.npy", _npy_bytes(seq.load_depth(k).astype(np.float32))),
         (f"{key}.pose.npy", _npy_bytes(np.asarray(seq.poses[k], dtype=np.float64))),
-        (f"{key}.K.npy", _npy_bytes(np.asarray(seq.intrinsics, dtype=np.float64))),
+        (f"{key}.intrinsics.npy", _npy_bytes(np.asarray(seq.intrinsics, dtype=np.float64))),
         (f"{key}.json", json.dumps(meta, sort_keys=True).encode()),
     ]
 
@@ -101,6 +110,7 @@ def export_webdataset(src: str | Path, dst: str | Path, *, resolution: int | Non
     try:
         counts, index = _write(root, stage, samples_per_tar)
         (stage / INDEX_FILE).write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
+        (stage / CARD_FILE).write_text(_card(root, index, samples_per_tar), encoding="utf-8")
         if dst.exists():
             shutil.rmtree(dst)
         os.replace(stage, dst)
@@ -143,18 +153,73 @@ def _write(root: ResolutionRoot, stage: Path, per_tar: int):
         counts["frames"] += n_split
         counts["tars"] += len(tars)
         splits[split] = {"tars": tars, "samples": n_split}
-    index = {"format": "stillbox-webdataset", "samples_per_tar": per_tar, "splits": splits,
+    index = {"format": "stillbox-webdataset", "format_version": FORMAT_VERSION,
+             "samples_per_tar": per_tar, "splits": splits,
              "resolution": list(first.resolution) if first else None,
-             "fov": first.hfov_deg if first else None,
-             "members": ["<key>.jpg|png", "<key>.depth.npy", "<key>.pose.npy", "<key>.K.npy",
-                         "<key>.json"]}
+             "fov": first.hfov_deg if first else None, "members": MEMBERS}
     return counts, index
+
+
+def _card(root: ResolutionRoot, index: dict, per_tar: int) -> str:
+    """The export's dataset card (:mod:`.export_card`): ``configs`` = the tars per split,
+    what ``datasets.load_dataset`` and the Hub read."""
+    from .export_card import export_card
+
+    splits = index["splits"]
+    res = index["resolution"] or [0, 0]
+    configs = [{"config_name": str(res[0]), "data_files": [
+        {"split": s, "path": f"{s}-*.tar"} for s, v in splits.items() if v["tars"]]}]
+    n = sum(v["samples"] for v in splits.values())
+    last = max(len(splits.get("train", {}).get("tars", [])) - 1, 0)
+    structure = [
+        f"WebDataset tar shards, one sample per frame, {res[0]}x{res[1]} px, "
+        f"{index['fov'] or 0:g}° horizontal field of view, whole scenes per tar (at most "
+        f"{per_tar} samples); a sample's members share the key `<shard>_<pos>_<frame>`:", "",
+        "| split | samples | tars |", "|---|---:|---:|",
+        *[f"| {s} | {v['samples']} | {len(v['tars'])} |" for s, v in splits.items()], "",
+        "```",
+        "README.md, index.json        this card; splits -> tar names, sample counts",
+        "<split>-000000.tar ...",
+        "  <key>.jpg                  RGB as stored (.png if stored so)",
+        "  <key>.depth.npy            (H, W) float32 planar z-depth, metres",
+        "  <key>.pose.npy             (4, 4) float64 T_world_cam",
+        "  <key>.intrinsics.npy       (3, 3) float64 K, pixels",
+        "  <key>.json                 scene_index, frame, length, time_step, speed, "
+        "angular_velocity, shard, position, split",
+        "```",
+    ]
+    fields = [
+        "- `pose.npy`: `T_world_cam` (camera to world), world = the camera frame of the scene's "
+        "frame 0, OpenCV camera axes (x right, y down, z forward), metres.",
+        "- `depth.npy`: planar z-depth along the optical axis (not range), float32 metres.",
+        "- `intrinsics.npy`: `f = W / (2 tan(hfov/2))`, principal point `(W/2, H/2)`, pixels.",
+        "- `json`: `speed` (m/s, world frame), `angular_velocity` (rad/s: `R_world_cam(t) = "
+        "exp(t [w]x)`), `time_step` (s), `frame` (index in the scene), `scene_index`.",
+    ]
+    reading = [
+        "```python",
+        "import webdataset as wds",
+        f"ds = (wds.WebDataset(\"pipe:cat train-{{000000..{last:06d}}}.tar\", "
+        "shardshuffle=False)",
+        "      .decode(\"rgb8\").to_tuple(\"jpg;png\", \"depth.npy\", \"pose.npy\", "
+        "\"intrinsics.npy\", \"json\"))",
+        "```",
+        "",
+        "From object storage: `pipe:aws s3 cp s3://bucket/<path>/train-{...}.tar -` (the library "
+        "has no `s3://` handler). Hugging Face: `datasets.load_dataset(\"webdataset\", "
+        "data_files={\"train\": \"train-*.tar\"})`, or this folder with the `configs` above.",
+    ]
+    return export_card(root, layout="WebDataset export", configs=configs,
+                       command=f"stillbox-gen export DIR --to DST --format webdataset "
+                               f"--samples-per-tar {per_tar}", n_examples=n,
+                       structure=structure, fields=fields, reading=reading)
 
 
 def iter_samples(tars: Iterable[str | Path]) -> Iterator[dict]:
     """Samples of the given tar files, in order: ``{"__key__": str, "<ext>": bytes, ...}``
     (extensions as in the layout: ``jpg``, ``depth.npy``, ...; decode ``.npy`` members with
-    ``np.load(io.BytesIO(b))``). Stdlib only; works on any file object tar can read."""
+    ``np.load(io.BytesIO(b))``). Format 1 tars' ``K.npy`` comes back as ``intrinsics.npy``.
+    Stdlib only; works on any file object tar can read."""
     for path in tars:
         sample: dict = {}
         with tarfile.open(path, "r|") as tar:  # a stream: no seeking (object storage)
@@ -166,6 +231,6 @@ def iter_samples(tars: Iterable[str | Path]) -> Iterator[dict]:
                     yield sample
                     sample = {}
                 sample["__key__"] = key
-                sample[ext] = tar.extractfile(member).read()
+                sample[LEGACY_EXTENSIONS.get(ext, ext)] = tar.extractfile(member).read()
         if sample:
             yield sample
