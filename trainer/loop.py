@@ -50,8 +50,8 @@ from .finetune import apply_phase, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
 from .precision import apply_fast_path_guard, describe, resolve_fast_path
-from .step import FiniteGuard, train_step
 from .run_paths import write_run_config
+from .step import FiniteGuard, train_step
 
 # ----------------------------------------------------------------------------- setup helpers
 

@@ -91,7 +91,7 @@ def test_study_compare(fast_path, box, tmp_path, capsys):
 
 @pytest.mark.parametrize("fast_path", ["on"], indirect=True)  # off: the suite's default, run
 def test_study_transfer(fast_path, tmp_path):  # by test_transfer.py's study test (45 s here)
-    from trainer.eval import transfer
+    from trainer.studies import transfer
 
     argv = ["--out", str(tmp_path / "s"), "--renderer", "fake", "--source-scenes", "6",
             "--target-scenes", "10", "--frames", "4", "--source-resolution", "32",
