@@ -76,10 +76,11 @@ def upload_texture(gl, img: np.ndarray, mip_cache=None, driver: str = "") -> int
     sizes = _mip_sizes(w, h)
     key = chain = None
     if mip_cache is not None:
-        from ..world.texture_cache import mipmap_key
+        from ..world.texture_cache import mipmap_key, source_digest
 
         key = mipmap_key(data, driver)
-        chain = mip_cache.get_bytes(key, sum(3 * a * b for a, b in sizes))
+        source = source_digest(data.tobytes())  # the chain is derived from the level-0 texels
+        chain = mip_cache.get_bytes(key, sum(3 * a * b for a, b in sizes), source)
     if chain is not None:
         offset = 0
         for level, (lw, lh) in enumerate(sizes):
@@ -98,7 +99,7 @@ def upload_texture(gl, img: np.ndarray, mip_cache=None, driver: str = "") -> int
                 gl.glGetTexImage(A.GL_TEXTURE_2D, level, A.GL_RGB, A.GL_UNSIGNED_BYTE,
                                  lvl.ctypes.data)
                 levels.append(lvl)
-            mip_cache.put_bytes(key, np.concatenate(levels).tobytes())
+            mip_cache.put_bytes(key, np.concatenate(levels).tobytes(), source)
     for name, value in ((A.GL_TEXTURE_MAG_FILTER, A.GL_LINEAR),
                         (A.GL_TEXTURE_MIN_FILTER, A.GL_LINEAR_MIPMAP_LINEAR),
                         (A.GL_TEXTURE_WRAP_S, A.GL_REPEAT),

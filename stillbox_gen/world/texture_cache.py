@@ -10,9 +10,18 @@ makes them: the bytes of ``textures.py`` and ``procedural.py`` and the Pillow ve
 Lanczos filter). Any change to one of those is a new key, so a stale entry is never read; old
 entries are simply unused.
 
-File: ``<dir>/<key>.rgb`` = the ``(S, S, 3) uint8`` texels followed by their CRC-32 (4 bytes,
-little-endian). A file of the wrong length or CRC (truncated, corrupt) is ignored and rewritten.
-Writes are atomic (temp name + rename), so workers sharing the folder never see half a file.
+File: ``<dir>/<key>.tex`` = a 104-byte header (magic ``STBXTEX2``, the key's 32 bytes, the
+sha256 of the source bytes the entry was derived from — the photo file, or the level-0 texels
+of a mipmap chain; zeros for a procedural texture — and the sha256 of the payload) followed by
+the payload (the ``(S, S, 3) uint8`` texels, or a mipmap chain). The cache is a cache, not a
+source of truth: an entry is used only if it is a regular file (opened without following a
+symlink and without blocking, so a FIFO, a device or a link to ``/dev/zero`` is never read),
+its size is exactly the header plus the expected payload (reads are bounded by it), and its
+key, source digest and payload digest all match; anything else is ignored and rebuilt (the
+rename replaces the bad name itself, never a symlink's target). Writes are atomic (temp name
++ rename), so workers sharing the folder never see half a file. A folder the cache creates is
+``0700``. What this does not defend against (docs/safety.md): a user who can write the cache
+folder can still write a consistent entry with other texels.
 Where (:func:`cache_folder`): one folder per user, shared by every run, stream and worker, so
 only the very first process on a machine pays for making textures: ``$STILLBOX_CACHE/textures``
 if that variable names a folder, else ``$XDG_CACHE_HOME/stillbox/textures`` (default
@@ -33,13 +42,17 @@ from __future__ import annotations
 
 import hashlib
 import os
-import zlib
+import stat
 from pathlib import Path
 
 import numpy as np
 
 SUBDIR = "textures"  # under the user cache folder, or <dataset>/.stillbox/
 ENV = "STILLBOX_CACHE"
+SUFFIX = ".tex"  # format 2 (the CRC-only ``.rgb`` entries of format 1 are never read)
+MAGIC = b"STBXTEX2"
+HEADER = len(MAGIC) + 3 * 32  # magic, key, source digest, payload digest
+NO_SOURCE = bytes(32)  # the source digest of a procedural texture (made from its id alone)
 
 _code_digest: str | None = None
 
@@ -89,9 +102,20 @@ def user_cache_folder(environ=None) -> Path | None:
     return Path(base).expanduser() / "stillbox" / SUBDIR
 
 
+def _make_private(folder: Path) -> None:
+    """Create ``folder`` (and missing parents) so that the folder itself is ``0700``: only
+    its owner may plant entries (an existing folder keeps its mode: the user chose it)."""
+    if not folder.is_dir():
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir(mode=0o700)
+        except FileExistsError:
+            pass  # another worker made it first
+
+
 def _usable(folder: Path) -> bool:
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        _make_private(folder)
     except OSError:
         return False
     return folder.is_dir() and os.access(folder, os.W_OK | os.X_OK)
@@ -107,40 +131,74 @@ def cache_folder(state_dir: str | Path | None, environ=None) -> Path | None:
     return None if state_dir is None else Path(state_dir) / SUBDIR
 
 
+def source_digest(source: bytes | None) -> bytes:
+    """The 32-byte digest an entry records of the bytes it was derived from (None: none)."""
+    return NO_SOURCE if source is None else hashlib.sha256(source).digest()
+
+
 class TextureCache:
-    """``get(key, size)`` -> texels or None; ``put(key, img)``. Never raises for a bad file."""
+    """``get(key, size, source)`` -> texels or None; ``put(key, img, source)``. Never raises
+    for a bad file, never blocks on one, never reads more than the expected size."""
 
     def __init__(self, folder: str | Path):
         self.folder = Path(folder)
 
     def _path(self, key: str) -> Path:
-        return self.folder / f"{key}.rgb"
+        return self.folder / f"{key}{SUFFIX}"
 
-    def get(self, key: str, size: int) -> np.ndarray | None:
-        raw = self.get_bytes(key, size * size * 3)
+    def get(self, key: str, size: int, source: bytes | None = None) -> np.ndarray | None:
+        raw = self.get_bytes(key, size * size * 3, source_digest(source))
         return None if raw is None else np.frombuffer(raw, np.uint8).reshape(size, size, 3)
 
-    def put(self, key: str, img: np.ndarray) -> None:
-        self.put_bytes(key, np.ascontiguousarray(img, np.uint8).tobytes())
+    def put(self, key: str, img: np.ndarray, source: bytes | None = None) -> None:
+        self.put_bytes(key, np.ascontiguousarray(img, np.uint8).tobytes(),
+                       source_digest(source))
 
-    def get_bytes(self, key: str, n: int) -> bytes | None:
-        """The ``n`` bytes stored under ``key``, or None (missing, wrong length, bad CRC)."""
+    def get_bytes(self, key: str, n: int, source: bytes = NO_SOURCE) -> bytes | None:
+        """The ``n`` payload bytes stored under ``key`` whose entry says it was derived from
+        the source digest ``source`` (32 bytes), or None: missing, not a regular file (FIFO,
+        device, symlink), wrong size, or any digest mismatch."""
+        want = HEADER + n
+        flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
         try:
-            data = self._path(key).read_bytes()
+            fd = os.open(self._path(key), flags | getattr(os, "O_CLOEXEC", 0))
+        except (OSError, ValueError):
+            return None  # missing, or a symlink (ELOOP under O_NOFOLLOW)
+        try:
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_size != want:
+                return None  # a FIFO or device never gets a read; a wrong size is stale
+            chunks, got = [], 0
+            while got < want:  # bounded: never more than the expected size
+                chunk = os.read(fd, want - got)
+                if not chunk:
+                    return None  # shrank under us
+                chunks.append(chunk)
+                got += len(chunk)
         except OSError:
             return None
-        if len(data) != n + 4 or zlib.crc32(data[:n]) != int.from_bytes(data[n:], "little"):
-            return None  # truncated or corrupt: the caller rebuilds and rewrites it
-        return data[:n]
+        finally:
+            os.close(fd)
+        data = b"".join(chunks)
+        payload = data[HEADER:]
+        if (data[:8] != MAGIC or data[8:40] != bytes.fromhex(key) or data[40:72] != source
+                or data[72:104] != hashlib.sha256(payload).digest()):
+            return None  # another entry's file, tampered or corrupt: the caller rebuilds it
+        return payload
 
-    def put_bytes(self, key: str, raw: bytes) -> None:
-        """Best effort: a read-only or full disk only costs the rebuild next time."""
+    def put_bytes(self, key: str, raw: bytes, source: bytes = NO_SOURCE) -> None:
+        """Best effort: a read-only or full disk only costs the rebuild next time. Replaces
+        whatever name is there (a bad entry, a FIFO, a symlink itself — never its target)."""
         path = self._path(key)
         tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        header = MAGIC + bytes.fromhex(key) + source + hashlib.sha256(raw).digest()
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "wb") as f:
-                f.write(raw + zlib.crc32(raw).to_bytes(4, "little"))
+            _make_private(self.folder)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC
+                         | getattr(os, "O_NOFOLLOW", 0), 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(header)
+                f.write(raw)
             os.replace(tmp, path)
         except OSError:
             try:

@@ -252,10 +252,10 @@ class TextureBank:
             except OSError as exc:
                 raise TextureError(f"cannot read texture image {str(path)!r}: {exc}") from None
         key = cache_key(texture_id, self._size, source)
-        img = self._disk.get(key, self._size)
+        img = self._disk.get(key, self._size, source)
         if img is None:
             img = self._make(texture_id)
-            self._disk.put(key, img)
+            self._disk.put(key, img, source)
         return img
 
     def palette(self, rng: np.random.Generator, k: int) -> tuple[str, ...]:

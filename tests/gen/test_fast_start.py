@@ -20,6 +20,7 @@ from stillbox_gen.gl import api as gl_api
 from stillbox_gen.gl.renderer import _prepare_platform, make_renderer, select_backend
 from stillbox_gen.world.geometry import intrinsics_from_fov
 from stillbox_gen.world.meshes import scene_meshes
+from stillbox_gen.world.texture_cache import HEADER
 from stillbox_gen.world.textures import TextureBank
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -94,8 +95,8 @@ def test_texture_cache_roundtrip_corruption_and_keys(tmp_path):
     cached = TextureBank.bundled(cache_dir=tmp_path)
     for tid in ids:
         np.testing.assert_array_equal(cached.get(tid), plain.get(tid))  # built and written
-    files = sorted(tmp_path.glob("*.rgb"))
-    assert len(files) == 2 and all(f.stat().st_size == 256 * 256 * 3 + 4 for f in files)
+    files = sorted(tmp_path.glob("*.tex"))
+    assert len(files) == 2 and all(f.stat().st_size == 256 * 256 * 3 + HEADER for f in files)
     again = TextureBank.bundled(cache_dir=tmp_path)
     for tid in ids:
         np.testing.assert_array_equal(again.get(tid), plain.get(tid))  # read back
@@ -107,7 +108,7 @@ def test_texture_cache_roundtrip_corruption_and_keys(tmp_path):
     third = TextureBank.bundled(cache_dir=tmp_path)
     for tid in ids:
         np.testing.assert_array_equal(third.get(tid), plain.get(tid))
-    assert all(f.stat().st_size == 256 * 256 * 3 + 4 for f in files)  # rewritten whole
+    assert all(f.stat().st_size == 256 * 256 * 3 + HEADER for f in files)  # rewritten whole
     # a poisoned entry under the right key would be served: so the key must follow the source
     from stillbox_gen.world.texture_cache import cache_key
 
@@ -139,10 +140,10 @@ def test_a_run_fills_the_shared_cache_and_the_next_run_reads_it(tmp_path):
     cmd = [sys.executable, "-m", "stillbox_gen", "generate", "--preset", "tiny", "--scenes", "1",
            "--set", "output.split_fractions=1,0,0", "--quiet"]
     subprocess.run([*cmd, "--out", str(tmp_path / "a")], env=env, check=True)
-    entries = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.rgb")}
+    entries = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.tex")}
     assert entries and not (tmp_path / "a" / ".stillbox" / "textures").exists()
     subprocess.run([*cmd, "--out", str(tmp_path / "b")], env=env, check=True)
-    after = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.rgb")}
+    after = {f.name: f.stat().st_mtime_ns for f in (cache / "textures").glob("*.tex")}
     assert after == entries  # read, not rewritten
     for a in sorted((tmp_path / "a").rglob("*.jpg")):  # and the frames are the same bytes
         assert a.read_bytes() == (tmp_path / "b" / a.relative_to(tmp_path / "a")).read_bytes()
@@ -175,7 +176,7 @@ def test_user_photo_edit_is_a_new_cache_entry(tmp_path):
     second = TextureBank.from_dir(photos, num_procedural=0, size=16, cache_dir=cache).get(
         "user:a.png")
     assert first[0, 0].tolist() == [200, 10, 10] and second[0, 0].tolist() == [10, 200, 10]
-    assert len(list(cache.glob("*.rgb"))) == 2
+    assert len(list(cache.glob("*.tex"))) == 2
 
 
 def test_jpeg_encoders_deterministic_close_and_validated(monkeypatch):
@@ -229,7 +230,7 @@ def test_cached_mipmaps_render_the_same_bytes(tmp_path, monkeypatch):
         monkeypatch.undo()
         generated.append(len(calls))
         r.close()
-        chains = sorted(tmp_path.glob("*.rgb"))
+        chains = sorted(tmp_path.glob("*.tex"))
         if len(frames) == 3:  # corrupt one chain for the last round
             raw = bytearray(chains[0].read_bytes())
             raw[7] ^= 1
