@@ -74,8 +74,18 @@ def save_checkpoint(path: str | Path, *, cfg, models: dict[str, nn.Module], step
         "extra": extra or {},
     }
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except (OSError, RuntimeError) as e:  # a full disk: torch's zip writer says RuntimeError
+        tmp.unlink(missing_ok=True)  # never a half-written temp file left behind
+        raise OSError(f"cannot write checkpoint {path}: {_first_line(e)} (is the disk "
+                      "full?)") from None
+
+
+def _first_line(e: BaseException) -> str:
+    lines = [ln for ln in str(e).splitlines() if ln.strip()]
+    return lines[0].strip() if lines else type(e).__name__
 
 
 def export_weights(src: str | Path, dst: str | Path) -> tuple[int, int]:

@@ -30,6 +30,7 @@ from .data.pairs import load_sequences
 from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
 from .methods import DEFAULT_METHOD, METHODS, options_class
+from .resources import check_resources, check_writable
 
 PROG = "stillbox-train"
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
@@ -125,6 +126,8 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
         raise UsageError(f"--workers auto: {run_dir} streams with the worker count it started "
                          "with (its batch order depends on it); drop --workers to keep it")
     run = Path(args.out)
+    check_resources(cfg)  # threads / workers within this machine's cores
+    check_writable(run)  # a read-only --out is one line now, not an [Errno 30] after setup
     if not resume and (run / "last.pt").exists():
         raise UsageError(f"{run} already holds a run: pass --resume or choose another --out")
     if not cfg.data.root:
@@ -135,3 +138,34 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                 continue  # footage (SfMLearner layout): its reader checks it before fit writes
             load_sequences(cfg.data.root, split)  # DatasetError (one line) if missing / empty
     return cfg, run, resume
+
+
+#: ``fit`` flags a study sets itself for every run it trains: given again through a study's
+#: ``--fit-args`` they would move a row's run out of the study folder (``--out``) or change
+#: which run it continues.
+STUDY_OWNED = ("--out", "--resume", "--config")
+
+
+def check_extra_fit_args(text: str, methods: tuple[str, ...], flag: str,
+                         error=ConfigError) -> list[str]:
+    """The tokens of a study's extra ``fit`` flags (``--fit-args '...'``), checked before the
+    study generates or trains anything: every flag must be one ``fit`` takes for each of
+    ``methods`` (with a valid value), and none of :data:`STUDY_OWNED`. Raises ``error`` with
+    one line naming ``flag`` and the bad token."""
+    import shlex
+
+    try:
+        tokens = shlex.split(text)
+    except ValueError as e:
+        raise error(f"{flag}: {e}") from None
+    for tok in tokens:
+        name = tok.split("=", 1)[0]
+        if name in STUDY_OWNED:
+            raise error(f"{flag}: {name} is set by the study for every run it trains (its "
+                        "runs stay in the study folder): drop it")
+    for method in methods:
+        try:
+            fit_parser(method).parse_args([*tokens, "--out", "study-check"])
+        except UsageError as e:
+            raise error(f"{flag} {text!r} ({method} rows): {e}") from None
+    return tokens

@@ -85,10 +85,16 @@ def check_inputs(images: str | Path, displacement: float, frame_shift: int | Non
     sizes = set()
     for p in frames:
         try:
-            with Image.open(p) as im:
+            with Image.open(p) as im:  # header only: a decompression bomb is never decoded
                 sizes.add(im.size)
+                pixels = im.size[0] * im.size[1]
+        except Image.DecompressionBombError:
+            pixels = None
         except OSError as e:
             raise InferError(f"cannot read image {p}: {type(e).__name__}") from None
+        if pixels is None or (Image.MAX_IMAGE_PIXELS and pixels > Image.MAX_IMAGE_PIXELS):
+            raise InferError(f"image {p} is too large to decode safely (over "
+                             f"{Image.MAX_IMAGE_PIXELS} pixels): shrink the frames")
     if len(sizes) != 1:
         raise InferError(f"--images {images}: frames differ in size {sorted(sizes)}")
     W, H = sizes.pop()
@@ -117,7 +123,26 @@ def infer(checkpoint: str | Path, images: str | Path, displacement: float, out: 
                          f"at least {need}")
     pair_m = shift * float(displacement)
     out = Path(out)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _infer_into(out, frames, models, cfg, mono, shift, half, first, last, pair_m,
+                           dev, batch_size, checkpoint, images, displacement)
+    except BaseException:  # a failed run leaves no partial outputs (--out was new or empty)
+        for p in out.iterdir():
+            if p.is_file() and not p.is_symlink() and p.suffix in (".npy", ".png", ".json"):
+                p.unlink(missing_ok=True)
+        if created:
+            try:
+                out.rmdir()
+            except OSError:
+                pass
+        raise
+
+
+def _infer_into(out, frames, models, cfg, mono, shift, half, first, last, pair_m, dev,
+                batch_size, checkpoint, images, displacement) -> list[Path]:
+    """The body of :func:`infer` once its inputs are checked: writes into ``out``."""
     cache: dict[int, torch.Tensor] = {}
 
     def frame(k: int) -> torch.Tensor:

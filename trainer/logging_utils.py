@@ -47,18 +47,22 @@ class RunLogger:
             return
         run_dir = Path(run_dir)
         path = run_dir / "metrics.csv"
-        if keep_until is not None and path.is_file():
-            _truncate(path, keep_until)
-        new = not path.exists()
+        if path.is_file() and (keep_until is not None or not _has_header(path)):
+            # a resumed run drops the rows after its checkpoint; a file a kill left without
+            # its header (killed right after creating it) gets it back
+            _truncate(path, keep_until if keep_until is not None else 2**62)
+        elif not path.exists():  # created whole (header included) by a rename: never empty
+            _write_rows(path, [HEADER])
         self._file = open(path, "a", newline="")  # noqa: SIM115 - closed in close()
         self._csv = csv.writer(self._file)
-        if new:
-            self._csv.writerow(["step", "tag", "value", "wall_time"])
         if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                self._tb = SummaryWriter(str(run_dir / "tb"))
+                # a resumed run hides the events a killed run logged after its checkpoint
+                # (TensorBoard purges steps >= purge_step from the older event files)
+                self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=None if
+                                         keep_until is None else keep_until + 1)
                 self.tb_dir = run_dir / "tb"
             except ImportError:
                 print("tensorboard not installed: logging to metrics.csv only", file=sys.stderr)
@@ -105,21 +109,34 @@ class RunLogger:
             self._file.close()
 
 
-def _truncate(path: Path, step: int) -> None:
-    """Keep the header and the rows of steps <= ``step`` (unparseable rows go too)."""
+HEADER = ["step", "tag", "value", "wall_time"]
+
+
+def _has_header(path: Path) -> bool:
     with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    keep = rows[:1] if rows and rows[0][:1] == ["step"] else []
-    for row in rows[len(keep):]:
-        try:
-            if int(row[0]) <= step:
-                keep.append(row)
-        except (ValueError, IndexError):
-            continue
+        return next(csv.reader(f), None) == HEADER
+
+
+def _write_rows(path: Path, rows: list[list]) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(keep)
+        csv.writer(f).writerows(rows)
     os.replace(tmp, path)
+
+
+def _truncate(path: Path, step: int) -> None:
+    """Keep the header (written even if the file lost it) and the rows of steps <= ``step``
+    (unparseable rows go too)."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    keep = [HEADER]
+    for row in rows:
+        try:
+            if len(row) == len(HEADER) and int(row[0]) <= step:
+                keep.append(row)
+        except (ValueError, IndexError):
+            continue  # the header itself, or a half-written row
+    _write_rows(path, keep)
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -179,8 +196,11 @@ def write_curves(metrics_csv: str | Path, out_png: str | Path, best_metric: str 
         fig.suptitle("validation" if not train else "training loss and validation", fontsize=10)
         fig.tight_layout()
         tmp = Path(out_png).with_name(f".{Path(out_png).name}.tmp.png")
-        fig.savefig(tmp)
-        tmp.replace(out_png)
+        try:
+            fig.savefig(tmp)
+            tmp.replace(out_png)
+        finally:
+            tmp.unlink(missing_ok=True)  # a full disk leaves no half-written plot behind
         return True
     except Exception as e:  # noqa: BLE001 - the curves are a nicety at the end of a run
         print(f"curves.png not written: {type(e).__name__}: {e}", file=sys.stderr)

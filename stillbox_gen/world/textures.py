@@ -70,6 +70,22 @@ def load_photo(path: str | Path | Traversable, size: int) -> np.ndarray:
         raise TextureError(f"cannot read texture image {str(path)!r}: {exc}") from None
 
 
+def _decode_problem(path: Path) -> str | None:
+    """Why the image at ``path`` (header already read) does not decode, or None. Cheap: a
+    JPEG is decoded at 1/8 scale (``draft``: every entropy-coded scan is still read, so a
+    truncated file fails), a PNG has its chunks and CRCs checked (``verify``)."""
+    try:
+        with Image.open(path) as im:
+            if im.format == "JPEG":
+                im.draft("RGB", (max(1, im.size[0] // 8), max(1, im.size[1] // 8)))
+                im.load()
+            else:
+                im.verify()
+    except Exception as exc:  # noqa: BLE001 - any decoder failure is a bad photo
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    return None
+
+
 def _scan_photos(root: Path) -> list[str]:
     """Relative posix paths of readable images under ``root`` (recursive, sorted; symlinked
     folders are not followed). An image whose header announces more than PIL's decompression-
@@ -90,6 +106,10 @@ def _scan_photos(root: Path) -> list[str]:
         if pixels is None or (Image.MAX_IMAGE_PIXELS and pixels > Image.MAX_IMAGE_PIXELS):
             raise TextureError(f"texture image {str(p)!r} is too large to decode safely (over "
                                f"{Image.MAX_IMAGE_PIXELS} pixels): remove or shrink it")
+        problem = _decode_problem(p)
+        if problem:  # a truncated photo would pass the header and fail a shard mid-run
+            raise TextureError(f"texture image {str(p)!r} does not decode ({problem}): remove "
+                               "or repair it")
         found.append(p.relative_to(root).as_posix())
     return sorted(found)
 

@@ -208,6 +208,19 @@ class FolderScene:
     K: np.ndarray  # (3, 3) of the stored images
     rotations: np.ndarray | None  # (n, 3, 3) R_world_cam (IMU or GT), or None
     translations: np.ndarray | None  # (n, 3) camera centres in the world frame (GT), or None
+    size: tuple[int, int] | None = None  # (W, H) of every frame (from their headers)
+
+
+def _frame_size(path: Path) -> tuple[int, int]:
+    """``(W, H)`` from an image's header (nothing decoded); DatasetError naming the file."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return tuple(im.size)
+    except Exception as e:  # noqa: BLE001 - a decoder error (or a bomb) is the file's problem
+        raise index.DatasetError(f"{path}: image does not decode ({type(e).__name__}: "
+                                 f"{str(e).splitlines()[0] if str(e) else ''})") from None
 
 
 def _numbers(path: Path, per_row: int) -> np.ndarray:
@@ -254,7 +267,13 @@ def read_folder_scene(path: Path) -> FolderScene:
     n = len(rot) if rot is not None else len(frames)
     if n != len(frames):
         raise index.DatasetError(f"{path}: {len(frames)} frames but {n} poses/orientations")
-    return FolderScene(path.name, frames, K, rot, trans)
+    size = _frame_size(frames[0])
+    for p in frames[1:]:  # frames of one scene are stacked into windows: one size
+        if _frame_size(p) != size:
+            w, h = _frame_size(p)
+            raise index.DatasetError(f"{p}: frame is {w}x{h}, the scene's first frame "
+                                     f"{frames[0].name} is {size[0]}x{size[1]}")
+    return FolderScene(path.name, frames, K, rot, trans, size)
 
 
 class FolderSequences(_Windows):
@@ -278,6 +297,14 @@ class FolderSequences(_Windows):
                       for k in _windows(len(sc.frames), self.seq_length, self.gap)]
         if not self.items:
             raise index.DatasetError(f"no {seq_length}-frame window in split {split!r} of {root}")
+        if self.image_size is None:  # batches stack windows of every scene: one size
+            first = self.scenes[0]
+            for sc in self.scenes[1:]:
+                if sc.size != first.size:
+                    raise index.DatasetError(
+                        f"{sc.frames[0]}: scene {sc.name} is {sc.size[0]}x{sc.size[1]}, scene "
+                        f"{first.name} {first.size[0]}x{first.size[1]}: resize the footage "
+                        "to one size")
 
     def _load(self, scene, frames):
         sc = self.scenes[scene]
@@ -286,7 +313,7 @@ class FolderSequences(_Windows):
             T[:, :3, :3] = sc.rotations[frames]
         if sc.translations is not None:
             T[:, :3, 3] = sc.translations[frames]
-        return ([index.load_image(sc.frames[f]) for f in frames], sc.K, T,
+        return ([index.load_image(sc.frames[f], sc.size) for f in frames], sc.K, T,
                 sc.rotations is not None, sc.translations is not None, None)
 
 

@@ -127,6 +127,10 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     if bad or not a.rows or len(set(a.rows)) != len(a.rows):
         raise ConfigError(f"study compare: --rows {','.join(a.rows)!r}: choose distinct rows "
                           f"from {', '.join(ROWS)}")
+    from ..fit_args import check_extra_fit_args
+
+    check_extra_fit_args(a.fit_args, tuple(sorted({ROWS[r].method for r in a.rows})),
+                         "study compare: --fit-args")
     given = {}
     for spec in a.checkpoint:
         row, eq, path = spec.partition("=")
@@ -277,9 +281,11 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
 
 
 def run_compare(a: argparse.Namespace) -> dict[str, Any]:
+    from ..resources import check_writable
     from .compare_report import write_outputs
 
     out = Path(a.out)
+    check_writable(out)  # a read-only --out: one line before any data is generated
     device = resolve_device(a.device)
     for key, path in a.given.items():  # refuse unusable checkpoints before writing anything
         load_row(a, key, path, device)

@@ -145,11 +145,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     for ok, why in checks:
         if not ok:
             raise ConfigError(f"study transfer: {why}")
-    for flag in ("fit_args", "pretrain_args", "finetune_args"):
-        try:
-            shlex.split(getattr(a, flag))
-        except ValueError as e:
-            raise ConfigError(f"study transfer: --{flag.replace('_', '-')}: {e}") from None
+    from ..fit_args import check_extra_fit_args
+
+    for flag in ("fit_args", "pretrain_args", "finetune_args"):  # every run is unsupervised
+        check_extra_fit_args(getattr(a, flag), ("unsupervised",),
+                             f"study transfer: --{flag.replace('_', '-')}")
     return a
 
 
@@ -288,9 +288,19 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from ..metrics import SCALES
+    from ..resources import check_writable
     from .transfer_report import write_outputs
 
     out = Path(a.out)
+    check_writable(out)  # a read-only --out: one line before any data is generated
+    if a.target_textures:  # a huge or truncated photo: one line now, not a failed shard later
+        from stillbox_gen.world.procedural import TextureError
+        from stillbox_gen.world.textures import TextureBank
+
+        try:
+            TextureBank.from_dir(a.target_textures, num_procedural=0)
+        except TextureError as e:
+            raise ConfigError(f"study transfer: --target-textures: {e}") from None
     args = check_settings(out, a)
     textures = Path(a.target_textures) if a.target_textures else out / "target_textures"
     src_cfg, tgt_cfg = source_config(a), target_config(a, textures.absolute())
