@@ -48,6 +48,14 @@ def _run_generate(args: argparse.Namespace) -> int:
     if not 0 < args.ray_timeout < float("inf"):
         raise UsageError(f"invalid --ray-timeout {args.ray_timeout}: must be > 0 seconds")
     executor = "ray" if args.ray_address else args.executor
+    if executor == "local" and args.workers is not None:
+        from .executors import MAX_WORKERS_PER_CORE, default_workers
+
+        cap = MAX_WORKERS_PER_CORE * default_workers()
+        if args.workers > cap:  # 100 000 processes would only hang the machine spawning
+            raise UsageError(f"invalid --workers {args.workers}: at most {cap} local worker "
+                             f"processes ({MAX_WORKERS_PER_CORE} per core, "
+                             f"{default_workers()} core(s) here)")
     if args.gpus_per_task > 0 and executor != "ray":
         raise UsageError("--gpus-per-task needs --executor ray")
     if executor == "ray":
@@ -112,8 +120,15 @@ def _run_preview(args: argparse.Namespace) -> int:
 
     if args.scenes < 1 or args.frames < 1:
         raise UsageError("--scenes and --frames must be >= 1")
-    pick_root(args.dir, args.resolution)  # bad DIR / resolution: exit 2 before writing
-    out = args.out if args.out is not None else args.dir / "preview"
+    root = pick_root(args.dir, args.resolution).path  # bad DIR / resolution: exit 2 first
+    out = args.out
+    if out is None:  # DIR/preview, unless DIR is the resolution root itself: then beside it
+        same = Path(args.dir).resolve() == Path(root).resolve()
+        out = (Path(root).parent if same else args.dir) / "preview"
+    if Path(out).resolve().is_relative_to(Path(root).resolve()):
+        raise UsageError(f"--out {out} lies inside the resolution root {root}, where every "
+                         "folder must be a shard (the original loaders read them all): choose "
+                         "a folder outside it")
     _check_writable(out)
     for path in preview(args.dir, out, resolution=args.resolution, scenes=args.scenes,
                         frames=args.frames, gifs=not args.no_gif):

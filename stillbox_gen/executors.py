@@ -36,6 +36,9 @@ from pathlib import Path
 from typing import Any, Protocol
 
 MAX_SHARD_ATTEMPTS = 3
+#: local worker processes per usable core, at most (``generate --workers``): a renderer per
+#: process is CPU-bound, so more only costs memory and start-up
+MAX_WORKERS_PER_CORE = 4
 EXECUTORS = ("local", "ray")
 THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
@@ -90,6 +93,14 @@ class Sink(Protocol):
     def scene_done(self, frames: int) -> None: ...  # in-process only: per-scene progress
     def shard_done(self, report: TaskReport) -> None: ...
     def shard_failed(self, shard: int, why: str, disk_full: bool = False) -> None: ...
+    def shard_retried(self, shard: int, why: str) -> None: ...  # another attempt follows
+
+
+def _retried(sink: Sink, shard: int, why: str) -> None:
+    """Tell ``sink`` that ``shard`` gets another attempt (sinks without the hook: ignored)."""
+    hook = getattr(sink, "shard_retried", None)
+    if hook is not None:
+        hook(shard, why)
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -228,6 +239,7 @@ def run_in_process(job: ShardJob, todo, sink: Sink) -> None:
                 if rep.disk_full or attempt == MAX_SHARD_ATTEMPTS:
                     sink.shard_failed(shard, rep.error, rep.disk_full)
                     break
+                _retried(sink, shard, rep.error)
     finally:
         release_worker_state()
         if ours:
@@ -293,8 +305,9 @@ def _charge_dead(item, running: dict, attempts, suspects: deque, sink: Sink, exc
     """A worker died: every shard that was in flight is a suspect (each has used an attempt)."""
     for it in [item, *running.values()]:
         if attempts[it[0]] >= MAX_SHARD_ATTEMPTS:
-            sink.shard_failed(it[0], _died(exc))
+            sink.shard_failed(it[0], f"{_died(exc)}, {MAX_SHARD_ATTEMPTS} attempts")
         else:
+            _retried(sink, it[0], _died(exc))
             suspects.append(it)
 
 
@@ -304,6 +317,7 @@ def _handle(rep: TaskReport, item, attempts, queue: deque, sink: Sink) -> None:
     elif rep.disk_full or attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
         sink.shard_failed(item[0], rep.error, rep.disk_full)
     else:
+        _retried(sink, item[0], rep.error)
         queue.appendleft(item)  # retry soon, on a fresh renderer
 
 
@@ -392,8 +406,9 @@ def run_ray(job: ShardJob, todo, sink: Sink, *, workers: int, address: str | Non
                     rep = ray.get(ref)
                 except ray.exceptions.RayError as e:  # the worker died (OOM kill, segfault)
                     if attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
-                        sink.shard_failed(item[0], _died(e))
+                        sink.shard_failed(item[0], f"{_died(e)}, {MAX_SHARD_ATTEMPTS} attempts")
                     else:
+                        _retried(sink, item[0], _died(e))
                         queue.appendleft(item)
                     continue
                 _handle(rep, item, attempts, queue, sink)

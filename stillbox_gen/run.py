@@ -55,6 +55,8 @@ __all__ = ["MAX_SHARD_ATTEMPTS", "RunError", "RunSummary", "finalize", "run_gene
 
 PREFLIGHT_SCENES = 4
 # Spawning a worker (imports, GL context) costs ~1.5 s of a core, i.e. a few hundred 64 px
+#: shards of one run, at most (its plan lives in memory: ~100 bytes a shard)
+MAX_SHARDS = 1_000_000
 # frames: below this many frames a default (`workers=None`) local run stays in-process.
 SMALL_RUN_FRAMES = 600
 
@@ -80,6 +82,8 @@ class RunSummary:
     not_started: int = 0
     worker_memory: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
     shard_seconds: float = 0.0
+    retries: int = 0  # attempts repeated after a failure or a dead worker (output unchanged)
+    workers_died: int = 0  # of those, attempts whose worker process died (kill -9, OOM)
 
     @property
     def fps(self) -> float:
@@ -95,6 +99,8 @@ class RunSummary:
             f"{self.bytes_written / 1e6:.1f} MB written, {self.shards_done} shards generated, "
             f"{self.shards_skipped} already complete, {len(self.failed)} failed"
             + (f", {self.not_started} not started ({self.aborted})" if self.aborted else "")
+            + (f", {self.retries} retried ({self.workers_died} after a worker died)"
+               if self.retries else "")
         )
 
 
@@ -140,6 +146,13 @@ def preflight(cfg: GeneratorConfig, out: Path, bank, overwrite: bool,
             raise RunError(f"not enough space in {ancestor}: the run needs at least "
                            f"{_size(need)} (depth files alone), {_size(free)} free; "
                            "free space, choose another --out or pass --no-space-check")
+    # The plan (shard lists, pending shards) is held in memory: bounded by MAX_SHARDS, not by
+    # the scene count (10**12 scenes with --no-space-check used to build 10**10 entries).
+    shards = -(-cfg.num_scenes // cfg.output.scenes_per_shard)
+    if shards > MAX_SHARDS:
+        raise RunError(f"num_scenes={cfg.num_scenes} makes {shards} shards of "
+                       f"{cfg.output.scenes_per_shard} scenes; at most {MAX_SHARDS} shards per "
+                       "run: raise output.scenes_per_shard or generate fewer scenes")
     # Impossible scene constraints show up on the first scenes: fail before writing anything.
     for i in range(min(PREFLIGHT_SCENES, cfg.num_scenes)):
         build_scene(cfg, i, bank)
@@ -260,6 +273,10 @@ class _RunSink:
         self._frames_counted = 0
         _kill_hook("published", s.shards_done)
 
+    def shard_retried(self, shard: int, why: str) -> None:
+        self.summary.retries += 1
+        self.summary.workers_died += why.startswith("worker process died")
+
     def shard_failed(self, shard: int, why: str, disk_full: bool = False) -> None:
         self.summary.failed[shard] = why
         self._frames_counted = 0
@@ -301,8 +318,10 @@ def run_generation(
     workers = default_workers() if auto_workers else int(workers)
     bank = make_bank(cfg)
     preflight(cfg, out, bank, overwrite, space_check)
+    created = [p for p in (out, out / STATE_DIR) if not p.exists()]  # by this run, if any
     (out / STATE_DIR).mkdir(parents=True, exist_ok=True)
     lock = _acquire_lock(out)
+    published = False
     try:
         if overwrite:  # planned again under the lock; refused in preflight if foreign
             doomed, foreign = ownership.overwrite_plan(out, cfg.render.resolutions)
@@ -327,6 +346,7 @@ def run_generation(
                     gpus_per_task=gpus_per_task, ray_timeout=ray_timeout)
         finally:
             bar.close()
+            published = summary.shards_done > 0
         summary.seconds = time.perf_counter() - t0
         summary.aborted = sink.aborted
         finished = set(summary.failed)
@@ -340,9 +360,33 @@ def run_generation(
                 if e.errno not in (errno.ENOSPC, errno.EDQUOT):
                     raise
                 summary.aborted = f"disk full while writing the index: {e}"
+        published = True
         return summary
+    except BaseException:
+        lock.close()
+        if not published:  # e.g. a Ray cluster that cannot be joined: leave no trace
+            _remove_created(created, cfg)
+        raise
     finally:
         lock.close()
+
+
+def _remove_created(created: list[Path], cfg: GeneratorConfig) -> None:
+    """Remove what a run that published nothing created: its new run-state folder (all ours),
+    then empty resolution roots and the output folder if this run made them."""
+    for p in reversed(created):
+        if p.name == STATE_DIR and p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        elif p.is_dir():
+            for r in cfg.render.resolutions:
+                try:
+                    (p / str(r)).rmdir()  # only if empty: nothing of anyone's is deleted
+                except OSError:
+                    pass
+            try:
+                p.rmdir()
+            except OSError:
+                pass
 
 
 def _frames_for(cfg: GeneratorConfig, todo) -> int:

@@ -174,11 +174,19 @@ def _check(ok: bool, key: str, value: Any, why: str) -> None:
         raise ConfigError(f"invalid {key}={value!r}: {why}")
 
 
-def _check_range(key: str, rng: tuple, low: float, strict_low: bool = False) -> None:
+#: wall texture repeats per wall, at most: beyond this a 256-texel texture is sub-pixel noise
+#: at every resolution, and far larger values overflow the float32 texture coordinates
+MAX_WALL_TEXTURE_REPEATS = 1000.0
+
+
+def _check_range(key: str, rng: tuple, low: float, strict_low: bool = False,
+                 high: float | None = None) -> None:
     _check(len(rng) == 2, key, rng, "expected two values (min, max)")
     a, b = rng
     _check(all(math.isfinite(x) for x in rng), key, rng, "values must be finite")
     _check(a <= b, key, rng, "min must not exceed max")
+    if high is not None:
+        _check(b <= high, key, rng, f"values must be <= {high:g}")
     _check(
         a > low if strict_low else a >= low,
         key,
@@ -218,7 +226,7 @@ def _validate(c: GeneratorConfig) -> None:
         s.textures_per_scene >= 1, "scene.textures_per_scene", s.textures_per_scene, "must be >= 1"
     )
     _check_range("scene.wall_texture_repeats_range", s.wall_texture_repeats_range, 0.0,
-                 strict_low=True)
+                 strict_low=True, high=MAX_WALL_TEXTURE_REPEATS)
     _check(all(math.isfinite(w) and w >= 0 for w in s.light_intensities)
            and abs(sum(s.light_intensities) - 1.0) < 1e-6, "scene.light_intensities",
            s.light_intensities, "need finite shares >= 0 summing to 1")

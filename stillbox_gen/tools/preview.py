@@ -1,6 +1,7 @@
 """``stillbox-gen preview DIR``: what a person looks at before training on 50 GB.
 
-Writes into ``out`` (default ``DIR/preview/``):
+Writes into ``out`` (default ``DIR/preview/``; beside DIR when DIR is a resolution root,
+whose folders must all be shards):
 
 - ``contact_sheet.png``: for each of a few scenes spread over the dataset, a caption (scene,
   shard, split, translational speed in m/s and per frame, rotation speed in deg/s and rad/s),
@@ -173,7 +174,10 @@ def preview(path: str | Path, out: str | Path | None = None, *, resolution: int 
         from ..dataset.index import DatasetError
 
         raise DatasetError(f"{root.path} lists no shards")
-    out = Path(out) if out is not None else path / "preview"
+    if out is None:  # never inside a resolution root, where every folder must be a shard
+        same = path.resolve() == Path(root.path).resolve()
+        out = (Path(root.path).parent if same else path) / "preview"
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     res = chosen[0][0].resolution[0]
     cell = int(min(max(res, 128), 256))

@@ -1,0 +1,106 @@
+"""Faults and hostile input to ``stillbox-gen`` that used to pass, hang or leave debris:
+absurd ranges and worker counts, a scene count whose plan does not fit in memory, a
+truncated photo in ``--textures``, a Ray cluster that cannot be joined (its ``.stillbox/``
+was left behind), ``preview`` writing into a resolution root.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fixtures import make_bed, one_line, run
+from PIL import Image
+
+from stillbox_gen.cli import main as gen
+
+REPO = Path(__file__).resolve().parents[2]
+NO_RAY = importlib.util.find_spec("ray") is None
+SMALL = ["--renderer", "fake", "--quiet", "--scenes", "2", "--frames", "2",
+         "--set", "output.split_fractions=1,0,0"]
+
+
+def generate(out: Path, *extra) -> list:
+    return ["generate", "--out", out, *SMALL, *extra]
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--set", "scene.wall_texture_repeats_range=[1e300,1e300]"],
+     "scene.wall_texture_repeats_range"),
+    (["--workers", "100000"], "--workers 100000"),
+])
+def test_ranges_and_worker_counts_beyond_reason(tmp_path, capsys, args, needle):
+    out = tmp_path / "out"
+    rc, _, err = run(gen, generate(out, *args), capsys)
+    one_line(err, rc, 2, needle)
+    assert not out.exists()
+
+
+def test_a_plan_too_large_for_memory_is_refused_at_once(tmp_path):
+    t0 = time.monotonic()
+    res = subprocess.run([sys.executable, "-m", "stillbox_gen", "generate", "--out",
+                          str(tmp_path / "o"), "--renderer", "fake", "--quiet",
+                          "--no-space-check", "--scenes", str(10**12)], capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    one_line(res.stderr, res.returncode, 2, "shards", "scenes_per_shard")
+    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+
+
+def test_a_truncated_photo_in_textures_is_refused_before_anything_is_written(tmp_path,
+                                                                              capsys):
+    tex = tmp_path / "tex"
+    tex.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("a.jpg", "b.jpg"):
+        Image.fromarray(rng.integers(0, 256, (64, 64, 3), np.uint8)).save(tex / name)
+    raw = (tex / "b.jpg").read_bytes()
+    (tex / "b.jpg").write_bytes(raw[: len(raw) * 2 // 3])  # header intact, scans cut
+    out = tmp_path / "out"
+    # the real renderer (the fake one never reads a texture): every scene uses both photos
+    rc, _, err = run(gen, generate(out, "--textures", tex, "--renderer", "pyrender",
+                                   "--resolutions", "32"), capsys)
+    one_line(err, rc, 2, "b.jpg", "does not decode")
+    assert not out.exists(), "no .stillbox/ left behind"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(NO_RAY, reason="ray is not installed")
+def test_a_failed_ray_address_leaves_nothing_in_out(tmp_path):
+    out = tmp_path / "o"
+    res = subprocess.run([sys.executable, "-m", "stillbox_gen", *map(str, generate(
+        out, "--ray-address", f"127.0.0.1:{_free_port()}", "--ray-timeout", "3"))],
+        capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
+    one_line(res.stderr, res.returncode, 2, "cannot join the Ray cluster")
+    assert not out.exists(), sorted(p.name for p in out.rglob("*"))
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")  # a folder the user made: kept, and its files
+    subprocess.run([sys.executable, "-m", "stillbox_gen", *map(str, generate(
+        out, "--ray-address", f"127.0.0.1:{_free_port()}", "--ray-timeout", "3",
+        "--overwrite"))], capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=60)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_preview_never_writes_inside_a_resolution_root(tmp_path, capsys):
+    bed = make_bed(tmp_path)
+    rc, out, err = run(gen, ["preview", bed.root, "--scenes", "1", "--no-gif"], capsys)
+    assert rc == 0, err
+    assert not (bed.root / "preview").exists(), "a non-shard folder in the root"
+    assert (bed.root.parent / "preview" / "contact_sheet.png").is_file()
+    rc, _, err = run(gen, ["preview", bed.root, "--out", bed.root / "mine"], capsys)
+    one_line(err, rc, 2, "inside the resolution root")
+    assert not (bed.root / "mine").exists()
+    rc, _, err = run(gen, ["verify", bed.root], capsys)
+    assert rc == 0, err
