@@ -156,3 +156,41 @@ def test_random_metadata_and_index_mutations(bed, data):
                 assert "\n" not in line and "Traceback" not in line, line
     finally:
         target.write_text(original)
+
+
+# ----------------------------------------------------------------------------- whole runs
+# Values, split fractions and output names through a real `generate` (fake renderer): a valid
+# combination runs to a complete dataset, an invalid one exits 2 with one line and writes
+# nothing.
+
+fractions = st.one_of(st.floats(-0.5, 1.5), st.sampled_from([0.0, 1.0, float("nan"),
+                                                              float("inf"), 1e-300]))
+names = st.one_of(st.text(st.characters(blacklist_characters="/\x00",
+                                        blacklist_categories=("Cs",)), min_size=1, max_size=12),
+                  st.sampled_from([" ", "-x", "..x", "a b", "é", "--out", "~", "$HOME"]))
+
+
+@SETTINGS
+@given(st.tuples(fractions, fractions, fractions), st.integers(-1, 5), st.integers(-1, 4),
+       st.one_of(st.floats(-10, 200), st.sampled_from([float("nan"), 1e300])),
+       st.sampled_from([[1.0, 3.0], [0.0, 1.0], [1e300, 1e300], [3.0, 1.0], [1.0, 1000.0]]),
+       names)
+def test_valid_runs_complete_and_invalid_ones_write_nothing(tmp_path_factory, capsys, split,
+                                                            scenes, per_shard, fov, repeats,
+                                                            name):
+    base = tmp_path_factory.mktemp("run")
+    out = base / name
+    argv = ["generate", "--out", str(out), "--renderer", "fake", "--quiet", "--preset", "tiny",
+            "--frames", "2", "--resolutions", "16", "--scenes", str(scenes),
+            "--set", f"output.split_fractions={json.dumps(list(split), allow_nan=True)}",
+            "--set", f"output.scenes_per_shard={per_shard}",
+            "--set", f"render.hfov_deg={json.dumps(fov, allow_nan=True)}",
+            "--set", f"scene.wall_texture_repeats_range={json.dumps(repeats)}"]
+    rc = gen(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    if rc == 0:
+        assert not err, err
+        assert (out / "dataset.json").is_file() and (out / "16" / "train.txt").is_file()
+    else:
+        assert rc == 2 and len(err) == 1 and "Traceback" not in err[0], (rc, err)
+        assert sorted(p.name for p in base.iterdir()) == [], "an invalid run wrote something"

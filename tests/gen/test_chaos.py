@@ -1,0 +1,97 @@
+"""Chaos in the workers: ``kill -9`` of local pool workers at random moments of a
+``generate`` (real renderer), and a worker that keeps dying.
+
+A killed worker breaks the pool; the driver rebuilds it and reruns the shards that were in
+flight, each at most ``MAX_SHARD_ATTEMPTS`` times: the run finishes with the bytes of an
+undisturbed run, the summary line counts the retries, and a shard whose worker dies on every
+attempt fails the run naming it and its attempts. The random kills run under
+``make test-attack`` (marker ``attack``); ``STILLBOX_CHAOS_RUNS`` repeats them.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_resume import cli, dataset_digest
+
+from stillbox_gen.executors import MAX_SHARD_ATTEMPTS
+
+RUNS = int(os.environ.get("STILLBOX_CHAOS_RUNS", "2"))
+
+
+def pool_workers(driver: int) -> list[int]:
+    """Pids of the driver's spawned pool workers (not multiprocessing's resource tracker)."""
+    try:
+        kids = Path(f"/proc/{driver}/task/{driver}/children").read_text().split()
+    except OSError:
+        return []
+    out = []
+    for pid in map(int, kids):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            out.append(pid)
+    return out
+
+
+def _retries(stdout: str) -> int:
+    m = re.search(r"(\d+) retried \((\d+) after a worker died\)", stdout)
+    return int(m.group(1)) if m else 0
+
+
+@pytest.fixture(scope="module")
+def undisturbed(tmp_path_factory) -> dict[str, str]:
+    out = tmp_path_factory.mktemp("calm") / "ds"
+    assert cli(out, "--workers", "2", renderer="pyrender").returncode == 0
+    return dataset_digest(out)
+
+
+@pytest.mark.attack
+@pytest.mark.parametrize("seed", range(RUNS))
+def test_random_worker_kills_never_change_the_bytes(tmp_path, undisturbed, seed):
+    rng = np.random.default_rng([27, seed])
+    out = tmp_path / "ds"
+    proc = cli(out, "--workers", "2", renderer="pyrender", wait=False)
+    kills, deadline = 0, time.monotonic() + 240
+    # at most MAX_SHARD_ATTEMPTS - 1 kills: a shard in flight at every kill still has an
+    # attempt left, so the run must finish (more kills are the test below)
+    while proc.poll() is None and kills < MAX_SHARD_ATTEMPTS - 1 and time.monotonic() < deadline:
+        workers = pool_workers(proc.pid)
+        if not workers:
+            time.sleep(0.05)
+            continue
+        time.sleep(float(rng.uniform(0.0, 1.5)))  # a random moment of that worker's life
+        alive = [w for w in workers if Path(f"/proc/{w}").exists()]
+        if alive and proc.poll() is None:
+            try:
+                os.kill(int(rng.choice(alive)), signal.SIGKILL)
+                kills += 1
+            except ProcessLookupError:
+                pass
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr
+    assert dataset_digest(out) == undisturbed, "a killed worker changed the output"
+    assert kills >= 1
+    assert _retries(stdout) >= 1, stdout  # counted, and printed in the summary line
+    assert "Traceback" not in stderr
+
+
+def test_a_worker_that_keeps_dying_fails_the_run_naming_its_attempts(tmp_path):
+    out = tmp_path / "ds"
+    res = cli(out, "--workers", "2", env={"STILLBOX_FAIL_SHARDS": "0",
+                                          "STILLBOX_FAIL_MODE": "crash"})
+    assert res.returncode == 1
+    failed = [ln for ln in res.stderr.splitlines() if ln.startswith("shard ")]
+    assert failed == [f"shard 0000 failed: worker process died (BrokenProcessPool: killed by "
+                      f"the OS, e.g. out of memory, or a renderer crash), {MAX_SHARD_ATTEMPTS} "
+                      "attempts"], res.stderr
+    assert _retries(res.stdout) >= MAX_SHARD_ATTEMPTS - 1, res.stdout
+    assert "Traceback" not in res.stderr
