@@ -31,13 +31,13 @@ test: setup
 	./scripts/run_tests.sh
 
 # The attack suites (also in `make test`) plus the chaos runs: kill -9 of workers at random
-# moments of a generate (docs/safety.md). STILLBOX_CHAOS_RUNS=10 for more random runs.
+# moments of a generate and of a streamed fit (docs/safety.md). STILLBOX_CHAOS_RUNS=10 for more random runs.
 test-attack: setup
 	./scripts/run_tests.sh -m "attack or not wheel" tests/test_attack_data.py \
 		tests/test_property.py tests/gen/test_attack_generate.py \
 		tests/gen/test_attack_generate_faults.py tests/gen/test_attack_cache.py \
 		tests/gen/test_chaos.py tests/trainer/test_attack_train.py \
-		tests/trainer/test_attack_faults.py
+		tests/trainer/test_attack_faults.py tests/trainer/test_chaos_fit.py
 
 # The wheel as a user gets it: build, install into a fresh venv, use outside the checkout.
 test-wheel: setup

@@ -164,4 +164,4 @@ def main(argv: list[str] | None = None) -> int:
     return guarded(PROG, argv, body,
                    expected=(UsageError, ConfigError, DatasetError, CheckpointError, InferError,
                              GeneratorConfigError),
-                   interrupted="interrupted")
+                   interrupted="interrupted", failed_names=("WorkerDied",))

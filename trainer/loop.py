@@ -35,6 +35,7 @@ from stillbox_gen.dataset.index import DatasetError
 from .checkpoint import CheckpointError, load_checkpoint, load_models, save_checkpoint, unwrap
 from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
+from .data.restarting import RestartingLoader
 from .data.streaming import is_stream, make_train_loader, train_datasets
 from .device import resolve_device, resolve_fast_path
 from .errors import ConfigError
@@ -204,8 +205,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
                           lambda ms: build_optimizer(param_groups(ms, optim_cfg), optim_cfg,
                                                      device), say=say, rank=rank, world=world)
     pin = device.type == "cuda"
-    loader = iter(make_train_loader(train_ds, t.batch_size, cfg.data.workers, t.seed, rank,
-                                    world, start_step, pin))
+    loader = RestartingLoader(lambda start: iter(make_train_loader(  # survives dead workers
+        train_ds, t.batch_size, cfg.data.workers, t.seed, rank, world, start, pin)), start_step)
     val_loader = eval_loader(val_ds, t.batch_size, cfg.data.workers, pin) if is_main else None
 
     # ---- outputs (rank 0 only)

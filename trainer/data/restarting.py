@@ -1,0 +1,95 @@
+"""A training batch iterator that survives the death of a DataLoader worker process.
+
+A worker killed by the OOM killer, a ``kill -9`` or a renderer crash makes torch's iterator
+raise ``RuntimeError: DataLoader worker (pid ...) is killed by signal`` / ``exited
+unexpectedly``; the batches it had prefetched are lost. The training loader resumes exactly
+after any number of batches (``make_train_loader(..., start_step)``: a stream resumes its
+scene order, a map-style loader its sampler), so :class:`RestartingLoader` builds a fresh one
+at the number of batches already handed out and the run sees the same batches, in the same
+order, as an undisturbed run (bit-identical weights). Each restart is said on stderr and
+counted; :data:`MAX_RESTARTS` deaths in a row without a batch in between fail the run with one
+line (:class:`WorkerDied`, exit code 1: the machine failed, not the input).
+
+An exception raised *inside* a worker (a corrupt file) is not a death: torch re-raises it as
+the original error type, and it propagates unchanged.
+"""
+
+from __future__ import annotations
+
+import re
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+
+MAX_RESTARTS = 3
+_DEATH = re.compile(r"DataLoader worker \(pids?\(?s?\)? ?[\d, ]+\)")
+
+
+class WorkerDied(RuntimeError):
+    """DataLoader workers died ``MAX_RESTARTS`` times in a row (one-line message)."""
+
+
+def is_worker_death(exc: BaseException) -> bool:
+    """True for torch's "a DataLoader worker process died" errors."""
+    text = str(exc)
+    return isinstance(exc, RuntimeError) and bool(_DEATH.search(text)) and (
+        "killed by signal" in text or "exited unexpectedly" in text)
+
+
+class RestartingLoader:
+    """``next()`` -> the next training batch. ``make(start)`` builds the loader iterator that
+    starts after ``start`` batches; ``start`` is the batches consumed before this one."""
+
+    def __init__(self, make: Callable[[int], Iterator], start: int = 0,
+                 say: Callable[[str], None] | None = None, max_restarts: int = MAX_RESTARTS):
+        self._make, self._served = make, int(start)
+        self._it = self._start()
+        self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.restarts = 0  # in total, said on stderr
+        self._in_a_row = 0
+        self._max = int(max_restarts)
+
+    def __iter__(self) -> RestartingLoader:
+        return self
+
+    def __next__(self):
+        while True:
+            try:
+                batch = next(self._it)
+            except RuntimeError as e:
+                if not is_worker_death(e):
+                    raise
+                self._in_a_row += 1
+                self.restarts += 1
+                first = str(e).strip().splitlines()[0]
+                if self._in_a_row > self._max:
+                    raise WorkerDied(f"DataLoader workers died {self._in_a_row} times in a row "
+                                     f"at batch {self._served + 1} ({first}); out of memory? "
+                                     "try fewer --workers") from None
+                self._say(f"fit: {first}; restarting the data loader at batch "
+                          f"{self._served + 1} (restart {self.restarts}, the same batches "
+                          "follow)")
+                self._close()
+                self._it = self._start()
+                continue
+            self._served += 1
+            self._in_a_row = 0
+            return batch
+
+    def _start(self) -> Iterator:
+        it = self._make(self._served)
+        # torch's SIGCHLD handler raises the death from wherever the main thread is (inside
+        # backward(), say), out of reach; without it the iterator notices the dead worker in
+        # next() (its liveness check, every 5 s of waiting), where it can be restarted
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+        return it
+
+    def _close(self) -> None:
+        shutdown = getattr(self._it, "_shutdown_workers", None)
+        if shutdown is not None:
+            try:
+                shutdown()
+            except Exception:  # noqa: BLE001 - the old workers are being discarded anyway
+                pass
