@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from .worker_probe import maybe_inject_failure, memory
+
 MAX_SHARD_ATTEMPTS = 3
 #: local worker processes per usable core, at most (``generate --workers``): a renderer per
 #: process is CPU-bound, so more only costs memory and start-up
@@ -157,48 +159,16 @@ def run_shard_task(job: ShardJob, shard: int, resolutions: tuple[int, ...], *,
     """Generate one shard in this process; errors come back as a report, never raised."""
     try:
         cfg, bank, renderer = _worker_state(job, device_index)
-        _maybe_inject_failure(shard, Path(job.out), in_process)
+        maybe_inject_failure(shard, Path(job.out), in_process)
         from .pipeline import generate_shard
 
         result = generate_shard(cfg, shard, tuple(resolutions), Path(job.out), renderer, bank,
                                 on_scene=on_scene)
-        return TaskReport(shard, result=result, **_memory())
+        return TaskReport(shard, result=result, **memory())
     except Exception as e:  # noqa: BLE001 - reported per shard; the run goes on
         release_worker_state()  # the renderer may be in a bad state: retry with a fresh one
         full = isinstance(e, OSError) and e.errno in DISK_FULL_ERRNOS
-        return TaskReport(shard, error=f"{type(e).__name__}: {e}", disk_full=full, **_memory())
-
-
-def _memory() -> dict[str, int]:
-    rss = peak = 0
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    rss = int(line.split()[1])
-                elif line.startswith("VmHWM:"):
-                    peak = int(line.split()[1])
-    except OSError:
-        pass
-    return {"pid": os.getpid(), "rss_kb": rss, "peak_rss_kb": peak}
-
-
-def _maybe_inject_failure(shard: int, out: Path, in_process: bool) -> None:
-    """Test hook (see the module docstring)."""
-    spec = os.environ.get("STILLBOX_FAIL_SHARDS", "")
-    if not spec or str(shard) not in [s.strip() for s in spec.split(",")]:
-        return
-    mode = {m.strip() for m in os.environ.get("STILLBOX_FAIL_MODE", "raise").split(",")}
-    if "once" in mode:
-        marker = out / ".stillbox" / f"injected-{shard}"
-        if marker.exists():
-            return
-        marker.write_text("1")
-    if "crash" in mode and not in_process:
-        os._exit(137)  # what an OOM kill looks like to the pool
-    if "enospc" in mode:
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
-    raise RuntimeError(f"injected failure in shard {shard}")
+        return TaskReport(shard, error=f"{type(e).__name__}: {e}", disk_full=full, **memory())
 
 
 # ----------------------------------------------------------------------------- driver side

@@ -37,12 +37,11 @@ from .card import write_card
 from .core.config import GeneratorConfig
 from .core.progress import DEFAULT_INTERVAL, Progress
 from .dataset import index, ownership
-from .dataset.writer import STATE_DIR, atomic_write_text, existing_ancestor, output_dir_problem
+from .dataset.writer import STATE_DIR, atomic_write_text
 from .executors import MAX_SHARD_ATTEMPTS, ShardJob, TaskReport, default_workers, execute
 from .factories import make_bank
 from .pipeline import (
     all_shards,
-    build_scene,
     pending_shards,
     scene_counts,
     scene_splits,
@@ -50,19 +49,13 @@ from .pipeline import (
     shard_scenes,
     shards_at,
 )
+from .preflight import RunError, preflight
 
 __all__ = ["MAX_SHARD_ATTEMPTS", "RunError", "RunSummary", "finalize", "run_generation"]
 
-PREFLIGHT_SCENES = 4
 # Spawning a worker (imports, GL context) costs ~1.5 s of a core, i.e. a few hundred 64 px
-#: shards of one run, at most (its plan lives in memory: ~100 bytes a shard)
-MAX_SHARDS = 1_000_000
 # frames: below this many frames a default (`workers=None`) local run stays in-process.
 SMALL_RUN_FRAMES = 600
-
-
-class RunError(RuntimeError):
-    """A run cannot start (bad output directory, config mismatch). One-line message."""
 
 
 @dataclass
@@ -102,105 +95,6 @@ class RunSummary:
             + (f", {self.retries} retried ({self.workers_died} after a worker died)"
                if self.retries else "")
         )
-
-
-# ----------------------------------------------------------------------------- preflight
-
-
-def preflight(cfg: GeneratorConfig, out: Path, bank, overwrite: bool,
-              space_check: bool = True) -> None:
-    """Raise RunError/ConfigError/SceneError before anything is written."""
-    cfg.validate()
-    out = Path(out)
-    problem = output_dir_problem(out)
-    if problem:
-        raise RunError(problem)
-    saved = out / STATE_DIR / "config.json"
-    if overwrite:
-        _, foreign = ownership.overwrite_plan(out, cfg.render.resolutions)
-    else:
-        foreign = ownership.resume_problem(out, cfg.render.resolutions)
-    if foreign:
-        raise RunError(f"{foreign}: move it away or choose another --out (stillbox-gen never "
-                       "deletes or replaces files it did not write)")
-    if saved.is_file() and not overwrite:
-        try:
-            previous = json.loads(saved.read_text(encoding="utf-8"))
-        except (OSError, ValueError, RecursionError) as e:
-            raise RunError(f"{saved} is unreadable ({type(e).__name__}), so {out} cannot be "
-                           "resumed; pass --overwrite to replace that run") from None
-        if previous != json.loads(cfg.to_json()):
-            diff = _first_difference(previous, json.loads(cfg.to_json()))
-            raise RunError(
-                f"{out} holds a dataset generated with a different config ({diff}); "
-                "use another --out or pass --overwrite"
-            )
-    elif out.is_dir() and any(out.iterdir()) and not saved.is_file() and not overwrite:
-        raise RunError(f"output directory {out} is not empty and holds no stillbox run; "
-                       "pass --overwrite")
-    if space_check:
-        need = remaining_bytes(cfg, out, fresh=overwrite or not saved.is_file())
-        ancestor = existing_ancestor(out)
-        free = shutil.disk_usage(ancestor).free
-        if need > free:
-            raise RunError(f"not enough space in {ancestor}: the run needs at least "
-                           f"{_size(need)} (depth files alone), {_size(free)} free; "
-                           "free space, choose another --out or pass --no-space-check")
-    # The plan (shard lists, pending shards) is held in memory: bounded by MAX_SHARDS, not by
-    # the scene count (10**12 scenes with --no-space-check used to build 10**10 entries).
-    shards = -(-cfg.num_scenes // cfg.output.scenes_per_shard)
-    if shards > MAX_SHARDS:
-        raise RunError(f"num_scenes={cfg.num_scenes} makes {shards} shards of "
-                       f"{cfg.output.scenes_per_shard} scenes; at most {MAX_SHARDS} shards per "
-                       "run: raise output.scenes_per_shard or generate fewer scenes")
-    # Impossible scene constraints show up on the first scenes: fail before writing anything.
-    for i in range(min(PREFLIGHT_SCENES, cfg.num_scenes)):
-        build_scene(cfg, i, bank)
-
-
-def min_bytes_needed(cfg: GeneratorConfig, todo: list[tuple[int, tuple[int, ...]]]) -> int:
-    """A LOWER bound on the bytes ``todo`` will write: depth files only (npy exactly; EXR at
-    1/8 of raw float32, a conservative compression ratio)."""
-    n = cfg.trajectory.num_frames
-    total = 0
-    for shard, res in todo:
-        for r in res:
-            total += len(shard_scenes(cfg, shard, r)) * n * _depth_bytes(cfg, r)
-    return total
-
-
-def _depth_bytes(cfg: GeneratorConfig, r: int) -> int:
-    return 4 * r * r + 128 if cfg.output.depth_format == "npy" else r * r // 2
-
-
-def remaining_bytes(cfg: GeneratorConfig, out: Path, fresh: bool) -> int:
-    """:func:`min_bytes_needed` of what is left to generate, without listing the shards: O(1)
-    in the scene count for a fresh run, O(shards on disk) for a resumed one."""
-    n = cfg.trajectory.num_frames
-    total = sum(c * n * _depth_bytes(cfg, r) for r, c in scene_counts(cfg).items())
-    for r in () if fresh else cfg.render.resolutions:
-        root = Path(out) / str(r)
-        for d in root.iterdir() if root.is_dir() else ():
-            if d.name.isdigit() and len(d.name) >= 4 and int(d.name) < shard_count(cfg, r) \
-                    and (d / index.METADATA_FILE).is_file():
-                total -= len(shard_scenes(cfg, int(d.name), r)) * n * _depth_bytes(cfg, r)
-    return total
-
-
-def _size(n: int) -> str:
-    """Bytes as a short human figure: 1.23 GB, 45.6 MB, 789 kB, 12 B."""
-    for unit, f in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
-        if n >= f:
-            return f"{n / f:.3g} {unit}" if n < 100 * f else f"{n / f:.0f} {unit}"
-    return f"{n} B"
-
-
-def _first_difference(a, b, prefix: str = "") -> str:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in sorted(set(a) | set(b)):
-            if a.get(k) != b.get(k):
-                return _first_difference(a.get(k), b.get(k), f"{prefix}{k}.")
-    return f"{prefix.rstrip('.')}: {a!r} then, {b!r} now"
 
 
 def _acquire_lock(out: Path):

@@ -136,7 +136,7 @@ def test_not_enough_space_is_refused_before_writing(tmp_path, monkeypatch, capsy
     # the bound is exact for npy depth: 10 scenes x 6 frames x (4*64*64 + 128) bytes
     from stillbox_gen.core.presets import preset_config
     from stillbox_gen.pipeline import all_shards
-    from stillbox_gen.run import min_bytes_needed
+    from stillbox_gen.preflight import min_bytes_needed
 
     cfg = preset_config("tiny").override({"num_scenes": 10})
     assert min_bytes_needed(cfg, all_shards(cfg)) == 10 * 6 * (4 * 64 * 64 + 128)

@@ -62,7 +62,7 @@ def test_workers_that_keep_dying_fail_in_one_line_and_data_errors_pass_through()
 
     def bad(start):
         raise ValueError("a corrupt file")
-        yield  # noqa: unreachable - a generator
+        yield  # makes bad() a generator
 
     with pytest.raises(ValueError, match="corrupt"):
         next(RestartingLoader(bad))
