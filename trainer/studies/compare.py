@@ -127,10 +127,6 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     if bad or not a.rows or len(set(a.rows)) != len(a.rows):
         raise ConfigError(f"study compare: --rows {','.join(a.rows)!r}: choose distinct rows "
                           f"from {', '.join(ROWS)}")
-    from ..fit_args import check_extra_fit_args
-
-    check_extra_fit_args(a.fit_args, tuple(sorted({ROWS[r].method for r in a.rows})),
-                         "study compare: --fit-args")
     given = {}
     for spec in a.checkpoint:
         row, eq, path = spec.partition("=")
@@ -139,6 +135,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                               f"ROW one of {', '.join(a.rows)}")
         given[row] = path
     a.given = given
+    from ..fit_args import check_extra_fit_args
+
+    # the flags must suit every row the study trains (a row given as --checkpoint is not)
+    check_extra_fit_args(a.fit_args, tuple(sorted({ROWS[r].method for r in a.rows
+                                                   if r not in given})),
+                         "study compare: --fit-args")
     checks = [(a.steps >= 1 and a.batch_size >= 1 and a.eval_batch_size >= 1,
                "--steps, --batch-size, --eval-batch-size must be >= 1"),
               (a.train_scenes >= 2 and a.test_scenes >= 1,
