@@ -10,6 +10,7 @@ attempt fails the run naming it and its attempts. The random kills run under
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import signal
@@ -39,6 +40,29 @@ def pool_workers(driver: int) -> list[int]:
             continue
         if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
             out.append(pid)
+    return out
+
+
+def descendants(root: int) -> dict[int, bytes]:
+    """``{pid: cmdline}`` of every process below ``root`` (Ray's raylet starts the workers,
+    so they are grandchildren; only this test's own tree is ever touched)."""
+    parent, cmd = {}, {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            cmd[int(d.name)] = (d / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+    out, frontier = {}, [root]
+    while frontier:
+        p = frontier.pop()
+        for c, pp in parent.items():
+            if pp == p and c not in out:
+                out[c] = cmd.get(c, b"")
+                frontier.append(c)
     return out
 
 
@@ -95,3 +119,30 @@ def test_a_worker_that_keeps_dying_fails_the_run_naming_its_attempts(tmp_path):
                       "attempts"], res.stderr
     assert _retries(res.stdout) >= MAX_SHARD_ATTEMPTS - 1, res.stdout
     assert "Traceback" not in res.stderr
+
+
+@pytest.mark.attack
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="ray is not installed")
+def test_killing_a_ray_worker_never_changes_the_bytes(tmp_path, undisturbed):
+    """A local Ray (2 CPUs): the worker running a shard task is killed at a random moment."""
+    rng = np.random.default_rng(27)
+    out = tmp_path / "ds"
+    proc = cli(out, "--executor", "ray", "--workers", "2", renderer="pyrender", wait=False)
+    kills, deadline = 0, time.monotonic() + 240
+    while proc.poll() is None and kills < MAX_SHARD_ATTEMPTS - 1 and time.monotonic() < deadline:
+        busy = [p for p, c in descendants(proc.pid).items() if c.startswith(b"ray::_ray_task")]
+        if not busy:
+            time.sleep(0.05)
+            continue
+        time.sleep(float(rng.uniform(0.0, 0.5)))
+        if proc.poll() is None:
+            try:
+                os.kill(int(rng.choice(busy)), signal.SIGKILL)
+                kills += 1
+            except ProcessLookupError:
+                pass
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr[-2000:]
+    assert kills >= 1
+    assert dataset_digest(out) == undisturbed, "a killed Ray worker changed the output"
+    assert _retries(stdout) >= 1, stdout
