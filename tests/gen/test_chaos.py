@@ -1,5 +1,5 @@
-"""Chaos in the workers: ``kill -9`` of local pool workers at random moments of a
-``generate`` (real renderer), and a worker that keeps dying.
+"""Chaos in the workers: ``kill -9`` of local pool workers and of a Ray worker at random
+moments of a ``generate`` (real renderer), and a worker that keeps dying.
 
 A killed worker breaks the pool; the driver rebuilds it and reruns the shards that were in
 flight, each at most ``MAX_SHARD_ATTEMPTS`` times: the run finishes with the bytes of an
