@@ -35,7 +35,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from .worker_probe import maybe_inject_failure, memory
+
 MAX_SHARD_ATTEMPTS = 3
+#: local worker processes per usable core, at most (``generate --workers``): a renderer per
+#: process is CPU-bound, so more only costs memory and start-up
+MAX_WORKERS_PER_CORE = 4
 EXECUTORS = ("local", "ray")
 THREAD_VARS = ("LP_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
@@ -91,6 +96,14 @@ class Sink(Protocol):
     def scene_done(self, frames: int) -> None: ...  # in-process only: per-scene progress
     def shard_done(self, report: TaskReport) -> None: ...
     def shard_failed(self, shard: int, why: str, disk_full: bool = False) -> None: ...
+    def shard_retried(self, shard: int, why: str) -> None: ...  # another attempt follows
+
+
+def _retried(sink: Sink, shard: int, why: str) -> None:
+    """Tell ``sink`` that ``shard`` gets another attempt (sinks without the hook: ignored)."""
+    hook = getattr(sink, "shard_retried", None)
+    if hook is not None:
+        hook(shard, why)
 
 
 # ----------------------------------------------------------------------------- worker side
@@ -147,48 +160,16 @@ def run_shard_task(job: ShardJob, shard: int, resolutions: tuple[int, ...], *,
     """Generate one shard in this process; errors come back as a report, never raised."""
     try:
         cfg, bank, renderer = _worker_state(job, device_index)
-        _maybe_inject_failure(shard, Path(job.out), in_process)
+        maybe_inject_failure(shard, Path(job.out), in_process)
         from .pipeline import generate_shard
 
         result = generate_shard(cfg, shard, tuple(resolutions), Path(job.out), renderer, bank,
                                 on_scene=on_scene)
-        return TaskReport(shard, result=result, **_memory())
+        return TaskReport(shard, result=result, **memory())
     except Exception as e:  # noqa: BLE001 - reported per shard; the run goes on
         release_worker_state()  # the renderer may be in a bad state: retry with a fresh one
         full = isinstance(e, OSError) and e.errno in DISK_FULL_ERRNOS
-        return TaskReport(shard, error=f"{type(e).__name__}: {e}", disk_full=full, **_memory())
-
-
-def _memory() -> dict[str, int]:
-    rss = peak = 0
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    rss = int(line.split()[1])
-                elif line.startswith("VmHWM:"):
-                    peak = int(line.split()[1])
-    except OSError:
-        pass
-    return {"pid": os.getpid(), "rss_kb": rss, "peak_rss_kb": peak}
-
-
-def _maybe_inject_failure(shard: int, out: Path, in_process: bool) -> None:
-    """Test hook (see the module docstring)."""
-    spec = os.environ.get("STILLBOX_FAIL_SHARDS", "")
-    if not spec or str(shard) not in [s.strip() for s in spec.split(",")]:
-        return
-    mode = {m.strip() for m in os.environ.get("STILLBOX_FAIL_MODE", "raise").split(",")}
-    if "once" in mode:
-        marker = out / ".stillbox" / f"injected-{shard}"
-        if marker.exists():
-            return
-        marker.write_text("1")
-    if "crash" in mode and not in_process:
-        os._exit(137)  # what an OOM kill looks like to the pool
-    if "enospc" in mode:
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(out))
-    raise RuntimeError(f"injected failure in shard {shard}")
+        return TaskReport(shard, error=f"{type(e).__name__}: {e}", disk_full=full, **memory())
 
 
 # ----------------------------------------------------------------------------- driver side
@@ -229,6 +210,7 @@ def run_in_process(job: ShardJob, todo, sink: Sink) -> None:
                 if rep.disk_full or attempt == MAX_SHARD_ATTEMPTS:
                     sink.shard_failed(shard, rep.error, rep.disk_full)
                     break
+                _retried(sink, shard, rep.error)
     finally:
         release_worker_state()
         if ours:
@@ -294,8 +276,9 @@ def _charge_dead(item, running: dict, attempts, suspects: deque, sink: Sink, exc
     """A worker died: every shard that was in flight is a suspect (each has used an attempt)."""
     for it in [item, *running.values()]:
         if attempts[it[0]] >= MAX_SHARD_ATTEMPTS:
-            sink.shard_failed(it[0], _died(exc))
+            sink.shard_failed(it[0], f"{_died(exc)}, {MAX_SHARD_ATTEMPTS} attempts")
         else:
+            _retried(sink, it[0], _died(exc))
             suspects.append(it)
 
 
@@ -305,6 +288,7 @@ def _handle(rep: TaskReport, item, attempts, queue: deque, sink: Sink) -> None:
     elif rep.disk_full or attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
         sink.shard_failed(item[0], rep.error, rep.disk_full)
     else:
+        _retried(sink, item[0], rep.error)
         queue.appendleft(item)  # retry soon, on a fresh renderer
 
 
@@ -393,8 +377,9 @@ def run_ray(job: ShardJob, todo, sink: Sink, *, workers: int, address: str | Non
                     rep = ray.get(ref)
                 except ray.exceptions.RayError as e:  # the worker died (OOM kill, segfault)
                     if attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
-                        sink.shard_failed(item[0], _died(e))
+                        sink.shard_failed(item[0], f"{_died(e)}, {MAX_SHARD_ATTEMPTS} attempts")
                     else:
+                        _retried(sink, item[0], _died(e))
                         queue.appendleft(item)
                     continue
                 _handle(rep, item, attempts, queue, sink)

@@ -136,6 +136,12 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                               f"ROW one of {', '.join(a.rows)}")
         given[row] = path
     a.given = given
+    from ..fit_args import check_extra_fit_args
+
+    # the flags must suit every row the study trains (a row given as --checkpoint is not)
+    check_extra_fit_args(a.fit_args, tuple(sorted({ROWS[r].method for r in a.rows
+                                                   if r not in given})),
+                         "study compare: --fit-args")
     checks = [(a.steps >= 1 and a.batch_size >= 1 and a.eval_batch_size >= 1,
                "--steps, --batch-size, --eval-batch-size must be >= 1"),
               (a.train_scenes >= 2 and a.test_scenes >= 1,
@@ -278,9 +284,11 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
 
 
 def run_compare(a: argparse.Namespace) -> dict[str, Any]:
+    from ..resources import check_writable
     from .compare_report import write_outputs
 
     out = Path(a.out)
+    check_writable(out)  # a read-only --out: one line before any data is generated
     device = resolve_device(a.device)
     for key, path in a.given.items():  # refuse unusable checkpoints before writing anything
         load_row(a, key, path, device)
