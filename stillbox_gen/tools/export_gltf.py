@@ -30,8 +30,9 @@ from pathlib import Path
 import numpy as np
 
 from ..dataset.index import DATASET_FILE, DatasetError, Sequence
-from ..world.mesh_primitives import WALL_FACES, primitive_mesh
+from ..world.mesh_primitives import WALL_FACES
 from ..world.meshes import box_meshes
+from ..world.primitives import primitive_mesh
 from ..world.scene_model import Scene, SceneError
 from .export import ExportError
 
