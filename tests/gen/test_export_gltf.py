@@ -11,7 +11,7 @@ from fixtures import generate
 from stillbox_gen.cli import main
 from stillbox_gen.dataset.index import open_resolution_root
 from stillbox_gen.tools.export_gltf import ROOT, WALLS
-from stillbox_gen.world.mesh_primitives import primitive_mesh
+from stillbox_gen.world.primitives import primitive_mesh
 from stillbox_gen.world.scene_model import Scene
 from stillbox_gen.world.textures import TextureBank
 
