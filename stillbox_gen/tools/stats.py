@@ -20,10 +20,16 @@ are counted apart and left out of every depth figure):
 - ``objects`` (ours only): per primitive in view at frame 0, its angular diameter (from the
   bounding sphere) against its depth; the correlation of their logarithms says whether apparent
   size gives depth away (the original's authors: "shapes have random sizes and positions");
-- ``motion``: displacement per frame, angular speed, heading (angle of the motion to +z).
+- ``motion``: displacement per frame, angular speed, heading (angle of the motion to +z);
+- ``look``: the RGB frames' brightness, contrast, highlights and detail at 128 px
+  (:mod:`stillbox_gen.tools.look`), with the original's figures beside them
+  (``look_original``);
+- ``materials`` (ours only, format 4 on): how many primitives have each material kind.
 
-:data:`STILLBOX_BANDS` are the original Still Box's figures as bands (docs/scenes.md, "How it
-measures"); ``bands`` in the result says for each whether this dataset lands inside.
+:data:`STILLBOX_BANDS` are the original Still Box's depth figures as bands and
+:data:`LOOK_STILLBOX_BANDS` its look (docs/scenes.md, "How it measures" and "Materials and the
+look"); ``bands`` and ``look_bands`` in the result say for each whether this dataset lands
+inside.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from ..dataset.index import ResolutionRoot, Sequence
+from .look import LOOK_BANDS, LOOK_PX, ORIGINAL_LOOK, frame_look, measured_px, summarise
 
 CAP_M = 100.0  # the trainer's target cap (metres)
 NOMINAL_DISPLACEMENT_M = 0.3  # DepthNet's D0
@@ -64,6 +71,8 @@ STILLBOX_BANDS = (
     Band("frames_beyond_cap", 0.05, None,
          ">= 5 % of frames with >= 10 % of their pixels at or beyond 100 m"),
 )
+#: The original's look as bands (:mod:`look`); defined at 128 px, so checked only there.
+LOOK_STILLBOX_BANDS = tuple(Band(*b) for b in LOOK_BANDS)
 
 
 def _summary(x: np.ndarray) -> dict[str, float]:
@@ -143,10 +152,13 @@ def dataset_stats(root: ResolutionRoot, *, split: str | None = None, max_scenes:
     empty = total = 0
     objects: list[tuple[float, float]] = []
     disp, ang, heading = [], [], []
+    looks: list[dict[str, float]] = []
+    kinds: dict[str, int] = {}
     res, hfov = None, None
     for seq in seqs:
         res, hfov = seq.resolution, seq.hfov_deg
         for k in range(0, seq.length, frame_step):
+            looks.append(frame_look(seq.load_image(k)))
             d, e, med, mae, rel, far = _frame_figures(seq.load_depth(k))
             empty += e
             total += d.size + e
@@ -159,6 +171,9 @@ def dataset_stats(root: ResolutionRoot, *, split: str | None = None, max_scenes:
             rels.append(rel)
             far_shares.append(far)
         objects += object_figures(seq)
+        for prim in (seq.scene or {}).get("primitives", ()):
+            kind = (prim.get("material") or {}).get("kind", "none (before format 4)")
+            kinds[kind] = kinds.get(kind, 0) + 1
         disp.append(seq.displacement(0, 1) if seq.length > 1 else 0.0)
         ang.append(seq.angular_speed)
         heading.append(_heading_deg(seq.velocity))
@@ -195,8 +210,13 @@ def dataset_stats(root: ResolutionRoot, *, split: str | None = None, max_scenes:
         "motion": {"displacement_per_frame_m": _summary(np.asarray(disp)),
                    "angular_speed_rad_s": _summary(np.asarray(ang)),
                    "heading_deg": _summary(np.asarray(heading))},
+        "look": summarise(looks, measured_px(W, LOOK_PX)),
+        "look_original": ORIGINAL_LOOK,
+        "materials": dict(sorted(kinds.items())) or None,
     }
     out["bands"] = check_bands(out)
+    out["look_bands"] = (check_bands(out, LOOK_STILLBOX_BANDS)
+                         if out["look"]["measured_at_px"] == LOOK_PX else None)
     return out
 
 
@@ -255,7 +275,25 @@ def report_lines(stats: dict[str, Any]) -> list[str]:
     mo = stats["motion"]
     lines.append(f"motion: displacement/frame median {mo['displacement_per_frame_m']['median']:.3f}"
                  f" m, angular speed median {mo['angular_speed_rad_s']['median']:.3f} rad/s")
+    lk = stats["look"]
+    lines.append(f"look at {lk['measured_at_px']} px ({lk['frames']} frames): mean luma "
+                 f"{lk['mean_luma']:.1f}, luma std {lk['luma_std']:.1f}, mean abs gradient "
+                 f"{lk['mean_abs_gradient']:.1f}, luma < 40 {100 * lk['share_below_40']:.1f} %, "
+                 f"luma > 215 {100 * lk['share_above_215']:.1f} %")
+    for name, o in stats["look_original"].items():
+        lines.append(f"  original {name}: {o['mean_luma']:.1f}, {o['luma_std']:.1f}, "
+                     f"{o['mean_abs_gradient']:.1f}, {100 * o['share_below_40']:.1f} %, "
+                     f"{100 * o['share_above_215']:.1f} %")
+    if stats.get("materials"):
+        lines.append("materials: " + ", ".join(f"{k} {v}" for k, v in stats["materials"].items()))
     lines.append("Still Box bands:")
     for v in stats["bands"].values():
         lines.append(f"  [{'ok' if v['ok'] else 'MISS'}] {v['text']}: {v['value']:.3g}")
+    if stats.get("look_bands"):
+        lines.append(f"Still Box look bands (at {LOOK_PX} px, from its 58 preview frames):")
+        for v in stats["look_bands"].values():
+            lines.append(f"  [{'ok' if v['ok'] else 'MISS'}] {v['text']}: {v['value']:.3g}")
+    elif "look" in stats:
+        lines.append(f"look bands: defined at {LOOK_PX} px, not checked at "
+                     f"{stats['look']['measured_at_px']} px")
     return lines

@@ -1,5 +1,6 @@
 """The PNG of ``stillbox-gen stats`` (matplotlib, Agg): depth histogram, per-image medians,
-disparity at the nominal displacement, object apparent size against depth.
+disparity at the nominal displacement, object apparent size against depth, and the look (RGB
+figures beside the original's and the look bands).
 
 Reference lines show the original Still Box's figures (docs/scenes.md, "Why the world
 changed": the pixel medians of its two preview animations, 19 m facing walls, 94 m with
@@ -13,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .look import LOOK_BANDS
 from .stats import CAP_M, RESOLUTIONS
 
 ORIGINAL_PIXEL_MEDIANS_M = {"original set A (walls)": 19.0, "original set B (far wall)": 94.0}
@@ -26,7 +28,7 @@ def save_figure(stats: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5))
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7.5))
     d = stats["depth"]
     edges = np.asarray(d["histogram"]["edges_m"])
     counts = np.asarray(d["histogram"]["counts"], dtype=float)
@@ -84,6 +86,7 @@ def save_figure(stats: dict[str, Any], path: Path) -> Path:
                 va="center", transform=ax.transAxes)
     ax.set_xlabel("object depth at frame 0 (m)")
     ax.set_ylabel("angular diameter (deg)")
+    _look_panels(axes[0, 2], axes[1, 2], stats)
     fig.suptitle(f"{stats['source']}: {stats['scenes']} scenes, {stats['frames']} frames",
                  fontsize=10)
     fig.tight_layout()
@@ -91,3 +94,35 @@ def save_figure(stats: dict[str, Any], path: Path) -> Path:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
+
+
+def _look_panels(ax_levels, ax_shares, stats: dict[str, Any]) -> None:
+    """Bars of the look figures, ours beside the original's two preview animations; the look
+    bands shaded (they are defined at 128 px: the title says the size measured)."""
+    look = stats.get("look") or {}
+    if not look.get("frames"):
+        ax_levels.set_axis_off()
+        ax_shares.set_axis_off()
+        return
+    rows = {"this dataset": look, **stats.get("look_original", {})}
+    bands = {key.split(".", 1)[1]: (lo, hi) for key, lo, hi, _ in LOOK_BANDS}
+    for ax, keys, scale, unit in (
+            (ax_levels, ("mean_luma", "luma_std", "mean_abs_gradient"), 1.0, "luma (8-bit)"),
+            (ax_shares, ("share_below_40", "share_above_215"), 100.0, "% of pixels")):
+        x = np.arange(len(keys))
+        width = 0.8 / len(rows)
+        for j, (name, fig) in enumerate(rows.items()):
+            ax.bar(x + (j - (len(rows) - 1) / 2) * width, [scale * fig[k] for k in keys], width,
+                   label=name, color=f"C{j}" if j else "k")
+        for i, k in enumerate(keys):
+            if k in bands:
+                lo, hi = bands[k]
+                ax.fill_between([i - 0.45, i + 0.45], scale * (lo or 0.0),
+                                scale * hi if hi is not None else ax.get_ylim()[1],
+                                color="g", alpha=0.12, lw=0)
+        ax.set_xticks(x, [k.replace("_", " ") for k in keys], fontsize=8)
+        ax.set_ylabel(unit)
+        ax.legend(fontsize=7)
+    ax_levels.set_title(f"look at {look['measured_at_px']} px ({look['frames']} frames; "
+                        "bands shaded, defined at 128 px)", fontsize=9)
+    ax_shares.set_title("dark and highlight pixels", fontsize=9)
