@@ -21,6 +21,7 @@ from .core.splits import SPLITS, SceneSplits
 from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
+from .world.materials import sample_materials, shaded_meshes, with_materials
 from .world.scene import Scene, sample_scene
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
@@ -62,13 +63,17 @@ class SceneFrames:
 
 
 def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> SceneSpec:
-    """Draw scene ``scene_index``: motion first, then the texture palette, then the scene."""
+    """Draw scene ``scene_index``: motion first, then the texture palette, then the scene,
+    then (from their own stream) the primitives' materials."""
     rngs = scene_rngs(cfg.seed, scene_index)
     motion = sample_motion(rngs.motion, cfg.trajectory)
-    palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene)
+    m = cfg.materials
+    palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
+                           procedural=m.mode == "matte" or m.procedural_textures)
     scene = sample_scene(
         rngs.scene, cfg.scene, motion.path_end(), palette, texture_rng=rngs.texture
     )
+    scene = with_materials(scene, sample_materials(rngs.material, m, len(scene.primitives)))
     return SceneSpec(scene_index, motion, scene)
 
 
@@ -80,6 +85,8 @@ def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, ren
 
     spec = build_scene(cfg, scene_index, bank)
     meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it
+    if cfg.materials.mode != "matte":  # the cube map is seen from the middle of the path
+        meshes = shaded_meshes(spec.scene, meshes, cfg.materials, 0.5 * spec.motion.path_end())
     poses = spec.motion.poses()
     for r in resolutions:
         K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)

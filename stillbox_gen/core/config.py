@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from . import dataclass_io
+from .material_config import MaterialConfig, validate_materials
 from .splits import SPLITS, SceneSplits
 
 # Names only (core imports nothing from world): each kind is one record in world/primitives.py,
@@ -152,6 +153,7 @@ class GeneratorConfig:
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
+    materials: MaterialConfig = field(default_factory=MaterialConfig)
 
     def validate(self) -> GeneratorConfig:
         _validate(self)
@@ -357,6 +359,7 @@ def _validate(c: GeneratorConfig) -> None:
             _check(share == 0 or got[name] > 0, "output.split_fractions", fr,
                    f"{n} scenes at {res} px give no {name} scene: use more scenes or set the "
                    f"{name} fraction to 0")
+    validate_materials(c.materials, _check)
     _check_renderable(c)
 
 

@@ -50,6 +50,7 @@ from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
 from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
+from .shading import MaterialProgram, face_intrinsics, face_views, upload_cube_map  # noqa: E402
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
 
@@ -155,6 +156,9 @@ class GLContext:
         self._scene_ref = None  # strong ref: the dict's id cannot be reused while cached
         self._scene_sig = None
         self._draws: list[tuple[int, int, int, int, int]] = []  # tex, vao, vbo, ebo, count
+        self._material: MaterialProgram | None = None  # compiled on the first shaded scene
+        self._shaded = False  # the current scene uses the material program
+        self._cube: int | None = None  # the current scene's cube map
         self._driver_id: str | None = None
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
@@ -190,21 +194,7 @@ class GLContext:
             self._load_scene(meshes)
         self._bind_fbo(width, height)
 
-        # rows flipped: GL reads rows bottom-up, the images are top-down
-        PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
-        zrow = T_cam_world[2].astype(np.float32)
-        gl.glUniformMatrix4fv(self._loc["PV"], 1, A.GL_TRUE, PV.ctypes.data)
-        gl.glUniform4fv(self._loc["zrow"], 1, zrow.ctypes.data)
-
-        gl.glClearBufferfv(A.GL_COLOR, 0, self._zero4.ctypes.data)
-        gl.glClearBufferfv(A.GL_COLOR, 1, self._zero4.ctypes.data)
-        gl.glClearBufferfv(A.GL_DEPTH, 0, self._one.ctypes.data)
-        bind_texture, bind_vao, draw = gl.glBindTexture, gl.glBindVertexArray, gl.glDrawElements
-        for tex, vao, _vbo, _ebo, count in self._draws:
-            bind_texture(A.GL_TEXTURE_2D, tex)
-            bind_vao(vao)
-            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
-
+        self._draw(T_cam_world, clip_from_cam)
         if out is None:
             rgb = np.empty((height, width, 3), np.uint8)
             depth = np.empty((height, width), np.float32)
@@ -217,6 +207,44 @@ class GLContext:
         gl.glReadBuffer(A.GL_COLOR_ATTACHMENT1)
         gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
+
+    def _draw(self, T_cam_world, clip_from_cam):
+        """Clear the bound framebuffer and draw the current scene from ``T_cam_world``."""
+        # rows flipped: GL reads rows bottom-up, the images are top-down
+        PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
+        zrow = T_cam_world[2].astype(np.float32)
+        if self._shaded:
+            self._material.set_view(gl, PV, zrow, T_cam_world)
+        else:
+            gl.glUniformMatrix4fv(self._loc["PV"], 1, A.GL_TRUE, PV.ctypes.data)
+            gl.glUniform4fv(self._loc["zrow"], 1, zrow.ctypes.data)
+        gl.glClearBufferfv(A.GL_COLOR, 0, self._zero4.ctypes.data)
+        gl.glClearBufferfv(A.GL_COLOR, 1, self._zero4.ctypes.data)
+        gl.glClearBufferfv(A.GL_DEPTH, 0, self._one.ctypes.data)
+        bind_texture, bind_vao, draw = gl.glBindTexture, gl.glBindVertexArray, gl.glDrawElements
+        for tex, vao, _vbo, _ebo, count in self._draws:
+            bind_texture(A.GL_TEXTURE_2D, tex)
+            bind_vao(vao)
+            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
+
+    def _render_environment(self, shading):
+        """The scene's cube map: six 90-degree views from ``shading.env_origin`` with the
+        material program minus reflections, read back and uploaded mipmapped to unit 1."""
+        size = shading.env_size
+        clip = self.owner._clip(face_intrinsics(size), size, size)  # the owner's camera math
+        faces = np.empty((6, size, size, 3), np.uint8)
+        self._bind_fbo(size, size)
+        gl.glUniform1f(self._material.loc["use_env"], 0.0)
+        if self.owner.cull_back_faces:
+            gl.glDisable(A.GL_CULL_FACE)  # the face frames are mirrored: windings flip
+        gl.glReadBuffer(A.GL_COLOR_ATTACHMENT0)
+        for i, T in enumerate(face_views(shading.env_origin)):
+            self._draw(T, clip)
+            gl.glReadPixels(0, 0, size, size, A.GL_RGB, A.GL_UNSIGNED_BYTE, faces[i].ctypes.data)
+        if self.owner.cull_back_faces:
+            gl.glEnable(A.GL_CULL_FACE)
+        gl.glUniform1f(self._material.loc["use_env"], 1.0)
+        self._cube = upload_cube_map(gl, faces)
 
     # ------------------------------------------------------------------ framebuffers
 
@@ -262,7 +290,19 @@ class GLContext:
             vao, vbo, ebo, count = upload_mesh(gl, mesh)
             self._draws.append((self._textures[tid], vao, vbo, ebo, count))
         gl.glBindVertexArray(0)
-        gl.glUseProgram(self._program)
+        shading = getattr(meshes, "shading", None)
+        self._shaded = shading is not None
+        if shading is None:
+            gl.glUseProgram(self._program)
+        else:
+            if self._material is None:
+                gl.glBindVertexArray(self._dummy_vao)  # validation needs a bound VAO
+                self._material = MaterialProgram(gl)
+                gl.glBindVertexArray(0)
+            gl.glUseProgram(self._material.program)
+            self._material.set_scene(gl, shading)
+            if shading.env_size:
+                self._render_environment(shading)
         self._check("scene upload")
         self._scene_ref = meshes
         self._scene_sig = self._signature(meshes)
@@ -272,6 +312,9 @@ class GLContext:
             gl.delete(gl.glDeleteVertexArrays, [d[1] for d in self._draws])
             gl.delete(gl.glDeleteBuffers, [b for d in self._draws for b in d[2:4]])
         self._draws = []
+        if self._cube is not None:
+            gl.delete(gl.glDeleteTextures, [self._cube])
+            self._cube = None
         self._scene_ref = None
         self._scene_sig = None
 
@@ -342,6 +385,8 @@ class GLContext:
                 gl.delete(gl.glDeleteRenderbuffers, rbs)
             self._fbos.clear()
             gl.glDeleteProgram(self._program)
+            if self._material is not None:
+                gl.glDeleteProgram(self._material.program)
             gl.delete(gl.glDeleteVertexArrays, [self._dummy_vao])
             gl.glFinish()
         finally:

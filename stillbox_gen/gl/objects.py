@@ -14,9 +14,10 @@ import numpy as np
 from . import api as A
 
 
-def compile_program(gl, vertex: str, fragment: str) -> int:
+def compile_program(gl, vertex: str, fragment: str, validate: bool = True) -> int:
     """Compile, link and validate a program (what PyOpenGL's ``shaders.compileProgram`` does);
-    RuntimeError with the driver's log on failure."""
+    RuntimeError with the driver's log on failure. ``validate=False``: the caller validates
+    with :func:`validate_program` once its samplers point at distinct texture units."""
     shaders = []
     for src, kind in ((vertex, A.GL_VERTEX_SHADER), (fragment, A.GL_FRAGMENT_SHADER)):
         sh = gl.glCreateShader(kind)
@@ -32,12 +33,18 @@ def compile_program(gl, vertex: str, fragment: str) -> int:
     gl.glLinkProgram(prog)
     if not _status(gl.glGetProgramiv, prog, A.GL_LINK_STATUS):
         raise RuntimeError(f"program link failure: {_log(gl.glGetProgramInfoLog, prog)}")
-    gl.glValidateProgram(prog)
-    if not _status(gl.glGetProgramiv, prog, A.GL_VALIDATE_STATUS):
-        raise RuntimeError(f"program validation failure: {_log(gl.glGetProgramInfoLog, prog)}")
+    if validate:
+        validate_program(gl, prog)
     for sh in shaders:
         gl.glDeleteShader(sh)
     return int(prog)
+
+
+def validate_program(gl, prog: int) -> None:
+    """glValidateProgram; RuntimeError with the driver's log if it fails."""
+    gl.glValidateProgram(prog)
+    if not _status(gl.glGetProgramiv, prog, A.GL_VALIDATE_STATUS):
+        raise RuntimeError(f"program validation failure: {_log(gl.glGetProgramInfoLog, prog)}")
 
 
 def _status(fn, obj: int, what: int) -> int:
@@ -113,24 +120,33 @@ def upload_texture(gl, img: np.ndarray, mip_cache=None, driver: str = "") -> int
 
 def upload_mesh(gl, mesh) -> tuple[int, int, int, int]:
     """Interleaved ``position(3) uv(2) light(1)`` float32 VBO + uint32 EBO in a new VAO
-    (``light`` = 1 where the mesh has none; normals are not needed: lighting is per vertex)."""
+    (``light`` = 1 where the mesh has none; normals are not needed: lighting is per vertex).
+    A mesh with ``material`` ``(V, 8)`` (the material shader, :mod:`gl.shading`) also gets
+    ``normal(3)`` at location 3 and its material as two vec4 at locations 4 and 5."""
     pos = np.asarray(mesh.positions, dtype=np.float32)
     uv = np.asarray(mesh.uv, dtype=np.float32)
     light = getattr(mesh, "light", None)
     light = np.ones(len(pos), np.float32) if light is None else np.asarray(light, np.float32)
+    material = getattr(mesh, "material", None)
     faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
     if (not (pos.shape[0] == uv.shape[0] == light.shape[0])
             or faces.ndim != 2 or faces.shape[1] != 3):
         raise ValueError(f"bad mesh shapes {pos.shape} {uv.shape} {light.shape} {faces.shape}")
-    data = np.ascontiguousarray(np.hstack([pos, uv, light[:, None]]), dtype=np.float32)
+    columns = [pos, uv, light[:, None]]
+    layout = [(0, 3, 0), (1, 2, 12), (2, 1, 20)]  # (location, floats, byte offset)
+    if material is not None:
+        columns += [np.asarray(mesh.normals, np.float32), np.asarray(material, np.float32)]
+        layout += [(3, 3, 24), (4, 4, 36), (5, 4, 52)]
+    data = np.ascontiguousarray(np.hstack(columns), dtype=np.float32)
+    stride = 4 * data.shape[1]
     vao = gl.gen(gl.glGenVertexArrays, 1)[0]
     gl.glBindVertexArray(vao)
     vbo, ebo = gl.gen(gl.glGenBuffers, 2)
     gl.glBindBuffer(A.GL_ARRAY_BUFFER, vbo)
     gl.glBufferData(A.GL_ARRAY_BUFFER, data.nbytes, data.ctypes.data, A.GL_STATIC_DRAW)
-    for loc, size, offset in ((0, 3, 0), (1, 2, 12), (2, 1, 20)):
+    for loc, size, offset in layout:
         gl.glEnableVertexAttribArray(loc)
-        gl.glVertexAttribPointer(loc, size, A.GL_FLOAT, A.GL_FALSE, 24, offset)
+        gl.glVertexAttribPointer(loc, size, A.GL_FLOAT, A.GL_FALSE, stride, offset)
     gl.glBindBuffer(A.GL_ELEMENT_ARRAY_BUFFER, ebo)
     gl.glBufferData(A.GL_ELEMENT_ARRAY_BUFFER, faces.nbytes, faces.ctypes.data, A.GL_STATIC_DRAW)
     return int(vao), int(vbo), int(ebo), int(faces.size)

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from .geometry import invert_transform
+from .materials import Material, MaterialError
 from .primitives import KINDS, bounding_radius, exact_clearance, kind_names
 
 WALL_FACES = ("-x", "+x", "-y", "+y", "-z", "+z")  # order of Box.textures (box frame)
@@ -75,13 +76,15 @@ class Primitive:
     ``[-h/2, h/2]``, apex at +h/2; torus in the object xy-plane). params: the keys of its
     kind's record (``world.primitives.KINDS[kind].params``; metres; cube ``extents`` is a
     3-list); segments: tessellation (cube: ``()``);
-    T_world_obj: ``(4, 4) float64``; texture: texture id."""
+    T_world_obj: ``(4, 4) float64``; texture: texture id; material:
+    :class:`stillbox_gen.world.materials.Material`, None in scenes before format 4 (matte)."""
 
     kind: str
     params: dict[str, Any]
     segments: tuple[int, ...]
     T_world_obj: np.ndarray
     texture: str
+    material: Material | None = None
 
     def __post_init__(self) -> None:
         rec = KINDS.get(self.kind)
@@ -102,20 +105,29 @@ class Primitive:
             return NotImplemented
         return (self.kind == other.kind and self.params == other.params
                 and self.segments == other.segments and self.texture == other.texture
+                and self.material == other.material
                 and np.array_equal(self.T_world_obj, other.T_world_obj))
 
     __hash__ = None  # type: ignore[assignment]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "params": {k: (list(v) if isinstance(v, list) else v)
-                                              for k, v in self.params.items()},
-                "segments": list(self.segments), "T_world_obj": self.T_world_obj.tolist(),
-                "texture": self.texture}
+        d = {"kind": self.kind, "params": {k: (list(v) if isinstance(v, list) else v)
+                                           for k, v in self.params.items()},
+             "segments": list(self.segments), "T_world_obj": self.T_world_obj.tolist(),
+             "texture": self.texture}
+        if self.material is not None:  # format 4 on; absent = matte, as before
+            d["material"] = self.material.to_dict()
+        return d
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> Primitive:
+        m = d.get("material")
+        try:
+            material = None if m is None else Material.from_dict(m)
+        except MaterialError as e:
+            raise SceneError(str(e)) from None
         return Primitive(d["kind"], dict(d["params"]), tuple(d["segments"]), d["T_world_obj"],
-                         d["texture"])
+                         d["texture"], material)
 
 
 @dataclass(frozen=True, eq=False)

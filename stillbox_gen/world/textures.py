@@ -278,14 +278,19 @@ class TextureBank:
             self._disk.put(key, img, source)
         return img
 
-    def palette(self, rng: np.random.Generator, k: int) -> tuple[str, ...]:
+    def palette(self, rng: np.random.Generator, k: int, procedural: bool = True
+                ) -> tuple[str, ...]:
         """``k`` ids for one scene: distinct if the bank has at least ``k`` ids, otherwise every
-        id once (shuffled) then random repeats. Draws only from ``rng``."""
+        id once (shuffled) then random repeats. Draws only from ``rng``. ``procedural=False``:
+        from the photos only (all ids when the bank has no photo)."""
         if k < 1:
             raise TextureError(f"palette size must be >= 1, got {k}")
-        n = len(self._ids)
+        ids = self._ids
+        if not procedural:
+            ids = tuple(i for i in ids if not i.startswith("proc:")) or ids
+        n = len(ids)
         if k <= n:
             picks = rng.choice(n, size=k, replace=False)
         else:
             picks = np.concatenate([rng.permutation(n), rng.integers(0, n, size=k - n)])
-        return tuple(self._ids[int(i)] for i in picks)
+        return tuple(ids[int(i)] for i in picks)

@@ -1,0 +1,205 @@
+"""The material shader of :mod:`stillbox_gen.gl.context` and the per-scene cube map it mirrors.
+
+Used for scenes whose meshes carry material attributes (``stillbox_gen.world.materials.
+ShadedMeshes``; ``materials.mode = "original"``); matte scenes keep the context's Lambertian
+program and format 3's bytes. Per fragment, in the world frame (n: interpolated unit normal,
+v: towards the eye, l_i / w_i: the world-fixed lights and their shares):
+
+    diffuse  = (1 - metal) albedo (ambient + (1 - ambient) sum_i w_i max(0, n.l_i))
+    specular = (1 - ambient) sum_i w_i pi D G F / (4 (n.v)(n.l_i)) (n.l_i)   GGX, Smith-Schlick G,
+                                                                          Schlick F
+    colour   = exposure (diffuse + specular) + reflection F_r(n.v) env(reflect(-v, n))
+
+in linear light: textures, base colours and the cube map are display values, decoded with
+gamma 2.2, and the colour is clamped to [0, 1] and encoded back (what Blender's renders of the
+original did with sRGB). ``albedo`` = base colour x texture (or the base colour alone),
+``F0`` = f0 (dielectric) or the albedo (metal). The diffuse term is ``albedo x irradiance``
+(not ``albedo / pi``), so the specular BRDF carries the matching factor pi. ``env`` is a cube
+map rendered once per scene from ``env_origin`` with the same shader minus the reflection (so
+mirrors show the box and the other objects, lit, but not each other's reflections),
+mipmapped; rough surfaces read a blurrier level (``log2(size) sqrt(alpha)``). The depth output
+is the matte program's: the same planar z-depth, so depth stays exact whatever the material.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import api as A
+from .objects import compile_program, validate_program
+
+MAX_LIGHTS = 8
+
+VERTEX = """
+#version 330 core
+layout(location = 0) in vec3 position;   // world frame, metres
+layout(location = 1) in vec2 uv;
+layout(location = 3) in vec3 normal;     // world frame, unit
+layout(location = 4) in vec4 m0;         // base rgb, texture weight
+layout(location = 5) in vec4 m1;         // f0, roughness (GGX alpha), metal, reflection
+uniform mat4 PV;
+uniform vec4 zrow;
+out vec2 v_uv;
+out float v_z;
+out vec3 v_pos;
+out vec3 v_nrm;
+out vec4 v_m0;
+out vec4 v_m1;
+void main() {
+    vec4 p = vec4(position, 1.0);
+    gl_Position = PV * p;
+    v_z = dot(zrow, p);
+    v_uv = uv;
+    v_pos = position;
+    v_nrm = normal;
+    v_m0 = m0;
+    v_m1 = m1;
+}
+"""
+
+FRAGMENT = """
+#version 330 core
+in vec2 v_uv;
+in float v_z;
+in vec3 v_pos;
+in vec3 v_nrm;
+in vec4 v_m0;
+in vec4 v_m1;
+uniform sampler2D tex;
+uniform samplerCube env;
+uniform vec4 lights[MAX_LIGHTS];  // xyz: unit direction towards the light; w: its share
+uniform int n_lights;
+uniform float ambient;
+uniform float exposure;
+uniform vec4 eye;                     // camera centre, world frame
+uniform float use_env;                // 0 while the cube map itself is rendered
+uniform float env_lod;                // log2 of the cube face size
+layout(location = 0) out vec4 color;
+layout(location = 1) out float zdepth;
+const float PI = 3.14159265358979;
+void main() {
+    // Colours (textures, base colours, the cube map) are display values: decoded to linear
+    // light for shading, the result encoded back (gamma 2.2), as a renderer like Blender does.
+    vec3 base = pow(v_m0.rgb, vec3(2.2));
+    vec3 albedo = mix(base, base * pow(texture(tex, v_uv).rgb, vec3(2.2)), v_m0.a);
+    float f0 = v_m1.x, a = max(v_m1.y, 0.002), metal = v_m1.z, refl = v_m1.w;
+    vec3 n = normalize(v_nrm);
+    vec3 v = normalize(eye.xyz - v_pos);
+    float nv = max(dot(n, v), 1e-4);  // interpolated normals may face away at silhouettes
+    vec3 F0 = mix(vec3(f0), albedo, metal);
+    float glossy = (f0 > 0.0 || metal > 0.0) ? 1.0 : 0.0;
+    float direct = n_lights == 0 ? 1.0 : 0.0;  // no lights: unlit, as the matte program
+    vec3 spec = vec3(0.0);
+    float a2 = a * a, k = 0.5 * a;
+    for (int i = 0; i < n_lights; ++i) {
+        vec3 l = lights[i].xyz;
+        float nl = dot(n, l);
+        if (nl <= 0.0) continue;
+        direct += lights[i].w * nl;
+        vec3 h = normalize(l + v);
+        float nh = max(dot(n, h), 0.0), vh = max(dot(v, h), 0.0);
+        float d = nh * nh * (a2 - 1.0) + 1.0;
+        float D = a2 / (PI * d * d);
+        float G = nv / (nv * (1.0 - k) + k) * nl / (nl * (1.0 - k) + k);
+        vec3 F = F0 + (1.0 - F0) * pow(1.0 - vh, 5.0);
+        spec += lights[i].w * PI * D * G * F / (4.0 * nv);  // (n.l) cancels
+    }
+    vec3 c = exposure * ((1.0 - metal) * albedo * (ambient + (1.0 - ambient) * min(direct, 1.0))
+                         + glossy * (1.0 - ambient) * spec);
+    if (refl > 0.0 && use_env > 0.0) {
+        vec3 Fr = F0 + (max(vec3(1.0 - a), F0) - F0) * pow(1.0 - nv, 5.0);
+        c += refl * Fr * pow(textureLod(env, reflect(-v, n), env_lod * sqrt(a)).rgb, vec3(2.2));
+    }
+    color = vec4(pow(clamp(c, 0.0, 1.0), vec3(1.0 / 2.2)), 1.0);
+    zdepth = v_z;
+}
+""".replace("MAX_LIGHTS", str(MAX_LIGHTS))
+
+# Cube face i (GL_TEXTURE_CUBE_MAP_POSITIVE_X + i: +X, -X, +Y, -Y, +Z, -Z) seen by a camera
+# whose x / y / z axes (OpenCV: right, down, forward) are the face's s, t and major axes
+# (the GL spec's cube map table), so the top-down readback is the face's t = 0 row first.
+# These frames are mirrored (det -1): the pass draws without face culling.
+_FACE_AXES = np.array([
+    [[0, 0, -1], [0, -1, 0], [1, 0, 0]],
+    [[0, 0, 1], [0, -1, 0], [-1, 0, 0]],
+    [[1, 0, 0], [0, 0, 1], [0, 1, 0]],
+    [[1, 0, 0], [0, 0, -1], [0, -1, 0]],
+    [[1, 0, 0], [0, -1, 0], [0, 0, 1]],
+    [[-1, 0, 0], [0, -1, 0], [0, 0, -1]],
+], dtype=np.float64)  # (face, camera axis x/y/z, world xyz) = R_cam_world rows
+
+
+def face_views(origin: np.ndarray) -> np.ndarray:
+    """``(6, 4, 4) float64`` T_cam_world of the six cube faces seen from ``origin`` (3,)."""
+    T = np.zeros((6, 4, 4))
+    T[:, :3, :3] = _FACE_AXES
+    T[:, :3, 3] = -_FACE_AXES @ np.asarray(origin, np.float64)
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def face_intrinsics(size: int) -> np.ndarray:
+    """K of a cube face: 90 degrees, pixel centres at ``(2 i + 1) / size - 1`` of the face."""
+    f, c = size / 2.0, size / 2.0 - 0.5
+    return np.array([[f, 0.0, c], [0.0, f, c], [0.0, 0.0, 1.0]])
+
+
+class MaterialProgram:
+    """The compiled material program and its uniform locations (one per GL context)."""
+
+    NAMES = ("PV", "zrow", "tex", "env", "lights", "n_lights", "ambient", "exposure", "eye",
+             "use_env", "env_lod")
+
+    def __init__(self, gl):
+        self.program = compile_program(gl, VERTEX, FRAGMENT, validate=False)
+        self.loc = {n: gl.glGetUniformLocation(self.program, n.encode()) for n in self.NAMES}
+        gl.glUseProgram(self.program)
+        gl.glUniform1i(self.loc["tex"], 0)
+        gl.glUniform1i(self.loc["env"], 1)  # a 2D and a cube sampler may not share a unit
+        validate_program(gl, self.program)
+
+    def set_scene(self, gl, shading) -> None:
+        """Per-scene uniforms from a ``world.materials.SceneShading`` (program in use)."""
+        k = len(shading.light_shares)
+        if k > MAX_LIGHTS:
+            raise ValueError(f"the material shader takes at most {MAX_LIGHTS} lights, got {k}")
+        lights = np.zeros((MAX_LIGHTS, 4), np.float32)
+        lights[:k, :3] = shading.light_dirs
+        lights[:k, 3] = shading.light_shares
+        gl.glUniform4fv(self.loc["lights"], MAX_LIGHTS, lights.ctypes.data)
+        gl.glUniform1i(self.loc["n_lights"], k)
+        gl.glUniform1f(self.loc["ambient"], shading.ambient)
+        gl.glUniform1f(self.loc["exposure"], shading.exposure)
+        gl.glUniform1f(self.loc["env_lod"], float(np.log2(max(shading.env_size, 1))))
+        gl.glUniform1f(self.loc["use_env"], 1.0 if shading.env_size else 0.0)
+
+    def set_view(self, gl, PV: np.ndarray, zrow: np.ndarray, T_cam_world: np.ndarray) -> None:
+        """Per-frame uniforms: ``PV`` (4, 4) float32, ``zrow`` (4,) float32; the eye is the
+        camera centre of ``T_cam_world`` (4, 4) float64 (rotation or mirrored rotation)."""
+        R, t = T_cam_world[:3, :3], T_cam_world[:3, 3]
+        eye = np.zeros(4, np.float32)
+        eye[:3] = -R.T @ t
+        gl.glUniformMatrix4fv(self.loc["PV"], 1, A.GL_TRUE, PV.ctypes.data)
+        gl.glUniform4fv(self.loc["zrow"], 1, zrow.ctypes.data)
+        gl.glUniform4fv(self.loc["eye"], 1, eye.ctypes.data)
+
+
+def upload_cube_map(gl, faces: np.ndarray) -> int:
+    """``faces (6, S, S, 3) uint8`` (rows t = 0 first) -> a mipmapped cube map texture name,
+    bound to texture unit 1 (unit 0 is left active)."""
+    size = faces.shape[1]
+    tex = gl.gen(gl.glGenTextures, 1)[0]
+    gl.glActiveTexture(A.GL_TEXTURE1)
+    gl.glBindTexture(A.GL_TEXTURE_CUBE_MAP, tex)
+    for i in range(6):
+        face = np.ascontiguousarray(faces[i])
+        gl.glTexImage2D(A.GL_TEXTURE_CUBE_MAP_POSITIVE_X + i, 0, A.GL_RGB, size, size, 0,
+                        A.GL_RGB, A.GL_UNSIGNED_BYTE, face.ctypes.data)
+    gl.glGenerateMipmap(A.GL_TEXTURE_CUBE_MAP)
+    for name, value in ((A.GL_TEXTURE_MAG_FILTER, A.GL_LINEAR),
+                        (A.GL_TEXTURE_MIN_FILTER, A.GL_LINEAR_MIPMAP_LINEAR),
+                        (A.GL_TEXTURE_WRAP_S, A.GL_CLAMP_TO_EDGE),
+                        (A.GL_TEXTURE_WRAP_T, A.GL_CLAMP_TO_EDGE)):
+        gl.glTexParameteri(A.GL_TEXTURE_CUBE_MAP, name, value)
+    gl.glActiveTexture(A.GL_TEXTURE0)
+    return int(tex)
