@@ -6,5 +6,7 @@ __version__ = "0.1.0"
 # world-fixed lights in the scene description, splits by scene (docs/conventions.md). 3: JPEG
 # frames encoded by libjpeg-turbo through simplejpeg by default, the encoder always named in the
 # saved config (output.jpeg_encoder); the layout is format 2's (docs/scenes.md, "Format versions").
-FORMAT_VERSION = 3
-READABLE_FORMAT_VERSIONS = (1, 2, 3)
+# 4: per-primitive materials (the original's look by default; materials.mode=matte renders format
+# 3's frames), each primitive's "material" in its scene description, a materials config section.
+FORMAT_VERSION = 4
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)

@@ -44,9 +44,13 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--angular-speed", type=float, nargs="+", metavar="RAD_S",
                    help="rad/s: one value with --rotation fixed, MIN MAX with --rotation range")
     p.add_argument("--fov", type=float, help="horizontal field of view, degrees")
+    p.add_argument("--materials", choices=["original", "matte"],
+                   help="original = the original Still Box's look (default: textured, plain, "
+                        "glossy and mirror objects, calibrated exposure; docs/scenes.md), "
+                        "matte = format 3's Lambertian look (brightness constancy holds)")
     p.add_argument("--shading", choices=["flat", "lit"],
-                   help="lit = Lambertian, lights fixed in the world (default; brightness "
-                        "constancy holds), flat = unlit texture colour")
+                   help="with --materials matte: lit = Lambertian, lights fixed in the world "
+                        "(default; brightness constancy holds), flat = unlit texture colour")
     p.add_argument("--backend", choices=["auto", "egl", "osmesa"],
                    help="OpenGL platform (env STILLBOX_GL also works)")
     p.add_argument("--image-format", choices=["jpg", "png"])
@@ -121,6 +125,7 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
                       ("rotation", "trajectory.rotation"),
                       ("max_heading", "trajectory.max_heading_deg"), ("fov", "render.hfov_deg"),
                       ("shading", "render.shading"), ("backend", "render.backend"),
+                      ("materials", "materials.mode"),
                       ("image_format", "output.image_format"),
                       ("jpeg_quality", "output.jpeg_quality"),
                       ("jpeg_encoder", "output.jpeg_encoder"),

@@ -360,6 +360,11 @@ def _validate(c: GeneratorConfig) -> None:
                    f"{n} scenes at {res} px give no {name} scene: use more scenes or set the "
                    f"{name} fraction to 0")
     validate_materials(c.materials, _check)
+    if c.materials.mode != "matte":
+        _check(r.shading == "lit", "render.shading", r.shading,
+               "flat shading needs materials.mode=matte (the materials are lit)")
+        _check(len(s.light_intensities) <= 8, "scene.light_intensities", s.light_intensities,
+               "the material shader takes at most 8 lights (or materials.mode=matte)")
     _check_renderable(c)
 
 

@@ -80,22 +80,23 @@ def test_stats_bad_input_exits_2(tmp_path, capsys):
 
 def test_format_version_is_read_old_accepted_future_refused(worlds, tmp_path, capsys):
     ds = Dataset(worlds["tiny"])
-    assert ds.format_version == 3
-    assert open_resolution_root(worlds["tiny"] / "64").format_version == 3
+    assert ds.format_version == 4
+    assert open_resolution_root(worlds["tiny"] / "64").format_version == 4
     copy = tmp_path / "ds"
     shutil.copytree(worlds["tiny"], copy)
     info = json.loads((copy / "dataset.json").read_text())
     info["format_version"] = 1  # datasets written before the calibration still read
     (copy / "dataset.json").write_text(json.dumps(info))
     assert len(open_resolution_root(copy / "64").sequences()) == 36
-    info["format_version"] = 2  # and those of the Pillow-encoded default
-    (copy / "dataset.json").write_text(json.dumps(info))
-    assert len(open_resolution_root(copy / "64").sequences()) == 36
-    info["format_version"] = 4
+    for old in (2, 3):  # the Pillow-encoded default, and format 3 (matte, no materials)
+        info["format_version"] = old
+        (copy / "dataset.json").write_text(json.dumps(info))
+        assert len(open_resolution_root(copy / "64").sequences()) == 36
+    info["format_version"] = 5
     (copy / "dataset.json").write_text(json.dumps(info))
     for opener in (lambda: Dataset(copy), lambda: open_resolution_root(copy / "64")):
-        with pytest.raises(DatasetError, match="format_version 4 is newer .* upgrade stillbox"):
+        with pytest.raises(DatasetError, match="format_version 5 is newer .* upgrade stillbox"):
             opener()
     assert main(["verify", str(copy)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "format_version 4" in err[0]
+    assert len(err) == 1 and "format_version 5" in err[0]
