@@ -21,8 +21,10 @@ printed beside them. Each measurement is the best of ``--repeat`` runs.
     own best of ``--repeat``), and render-only / stock as a ratio.
 
 Scenes: the ``stillbox`` preset (the calibrated scene model, lit by default, 10 frames a
-scene). The renderer and texture bank are warm for both (a) and (b): start-up is measured by
-bench/bench_startup.py.
+scene), once per ``--materials`` mode (``original``: the material shader, and the per-scene
+cube map rendered whenever a scene is loaded, which render-only pays too since the renderer
+holds one scene at a time; ``matte``: format 3's Lambertian program). The renderer and texture
+bank are warm for both (a) and (b): start-up is measured by bench/bench_startup.py.
 """
 
 from __future__ import annotations
@@ -68,69 +70,88 @@ def main(argv=None) -> None:
     ap.add_argument("--shading", default=preset_config("stillbox").render.shading,
                     choices=["flat", "lit"])
     ap.add_argument("--jpeg-encoder", nargs="+", default=["simplejpeg"], choices=JPEG_ENCODERS)
+    ap.add_argument("--materials", nargs="+", default=["original", "matte"],
+                    choices=["original", "matte"])
     ap.add_argument("--stock-pyrender", action="store_true",
                     help="also time stock pyrender on the same scenes (child process)")
     args = ap.parse_args(argv)
 
     from stillbox_gen import pipeline
+    from stillbox_gen.world.materials import shaded_meshes
     from stillbox_gen.world.meshes import scene_meshes
     from stillbox_gen.world.textures import TextureBank
 
     rows = []
     bank = TextureBank.bundled()
     for res in args.resolutions:
-        cfgs = {enc: preset_config("stillbox").override({
-            "num_scenes": args.scenes, "seed": 0,
-            "render.resolutions": (res,), "render.shading": args.shading,
-            "trajectory.num_frames": args.frames, "output.scenes_per_shard": args.scenes,
-            "output.split_fractions": (1.0, 0.0, 0.0),  # one shard holds every scene
-            "output.jpeg_encoder": enc,
-        }).validate() for enc in args.jpeg_encoder}
-        cfg = cfgs[args.jpeg_encoder[0]]
-        renderer = make_renderer("gl", cfg, bank)
-        specs = [pipeline.build_scene(cfg, i, bank) for i in range(args.scenes)]
-        scenes = [(scene_meshes(s.scene), s.motion.poses()) for s in specs]
-        tris = np.mean([sum(m.num_faces for m in ms.values()) for ms, _ in scenes])
-        prims = np.mean([len(s.scene.primitives) for s in specs])
-        K = intrinsics_from_fov(res, res, cfg.render.hfov_deg)
-        n_frames = args.scenes * args.frames
-        for meshes, poses in scenes:  # warm-up: textures uploaded, buffers built once
-            renderer.render(meshes, poses[0], K, res, res)
-
-        def render_only(renderer=renderer, scenes=scenes, K=K, res=res):
-            for meshes, poses in scenes:
-                for T in poses:
-                    renderer.render(meshes, T, K, res, res)
-
-        def end_to_end(cfg, renderer=renderer, res=res):
-            with tempfile.TemporaryDirectory() as tmp:
-                pipeline.generate_shard(cfg, 0, (res,), Path(tmp), renderer, bank)
-
-        fns = {"render": render_only}
-        for enc, c in cfgs.items():
-            fns[enc] = lambda c=c: end_to_end(c)
-        best = _best_interleaved(fns, args.repeat)
-        renderer.close()
-        cpu_r, wall_r = best["render"]
-        stock = _stock_pyrender(args, res) if args.stock_pyrender else None
-        rows.append((res, prims, tris, n_frames / cpu_r, n_frames / wall_r,
-                     [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0])
-                      for e in cfgs], stock))
+        for mode in args.materials:
+            rows.append(_measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes))
+        if args.stock_pyrender:
+            rows[-1] = rows[-1][:-1] + (_stock_pyrender(args, res),)
 
     lp = os.environ.get("LP_NUM_THREADS", "unset")
     print(f"\nstillbox preset scenes, shading={args.shading}  LP_NUM_THREADS={lp}  "
-          f"scenes={args.scenes} x {args.frames} frames  backend={renderer.backend}  "
+          f"scenes={args.scenes} x {args.frames} frames  "
           f"(fps per CPU-second; wall)\n")
     head = " | ".join(f"end-to-end fps ({e}) | e2e / render ({e})" for e in args.jpeg_encoder)
     extra = " | stock pyrender fps | render-only / stock" if args.stock_pyrender else ""
-    print(f"| px | prims | tris | render-only fps | {head}{extra} |")
-    print("|---:|---:|---:|---:|" + "---:|---:|" * (len(args.jpeg_encoder) + bool(extra)))
-    for res, prims, tris, fr, wr, e2e, stock in rows:
+    print(f"| px | materials | prims | tris | render-only fps | {head}{extra} |")
+    print("|---:|---|---:|---:|---:|" + "---:|---:|" * (len(args.jpeg_encoder) + bool(extra)))
+    stocks = {r[0]: r[-1] for r in rows if r[-1] is not None}
+    for res, mode, prims, tris, fr, wr, e2e, _ in rows:
+        stock = stocks.get(res)
         cells = " | ".join(f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f}" for fe, we, ratio in e2e)
         if stock is not None:
             cells += (f" | {stock['fps_cpu']:.0f} (wall {stock['fps_wall']:.0f}) | "
                       f"{fr / stock['fps_cpu']:.1f}x")
-        print(f"| {res} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | {cells} |")
+        print(f"| {res} | {mode} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | "
+              f"{cells} |")
+
+
+def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tuple:
+    """One row: render-only and end-to-end fps at ``res`` with materials ``mode``."""
+    cfgs = {enc: preset_config("stillbox").override({
+        "num_scenes": args.scenes, "seed": 0,
+        "render.resolutions": (res,), "render.shading": args.shading,
+        "materials.mode": mode,
+        "trajectory.num_frames": args.frames, "output.scenes_per_shard": args.scenes,
+        "output.split_fractions": (1.0, 0.0, 0.0),  # one shard holds every scene
+        "output.jpeg_encoder": enc,
+    }).validate() for enc in args.jpeg_encoder}
+    cfg = cfgs[args.jpeg_encoder[0]]
+    renderer = make_renderer("gl", cfg, bank)
+    specs = [pipeline.build_scene(cfg, i, bank) for i in range(args.scenes)]
+    scenes = []
+    for s in specs:
+        meshes = scene_meshes(s.scene)
+        if mode != "matte":
+            meshes = shaded_meshes(s.scene, meshes, cfg.materials, 0.5 * s.motion.path_end())
+        scenes.append((meshes, s.motion.poses()))
+    tris = np.mean([sum(m.num_faces for m in ms.values()) for ms, _ in scenes])
+    prims = np.mean([len(s.scene.primitives) for s in specs])
+    K = intrinsics_from_fov(res, res, cfg.render.hfov_deg)
+    n_frames = args.scenes * args.frames
+    for meshes, poses in scenes:  # warm-up: textures uploaded, programs compiled
+        renderer.render(meshes, poses[0], K, res, res)
+
+    def render_only():
+        for meshes, poses in scenes:
+            for T in poses:
+                renderer.render(meshes, T, K, res, res)
+
+    def end_to_end(c):
+        with tempfile.TemporaryDirectory() as tmp:
+            pipeline.generate_shard(c, 0, (res,), Path(tmp), renderer, bank)
+
+    fns = {"render": render_only}
+    for enc, c in cfgs.items():
+        fns[enc] = lambda c=c: end_to_end(c)
+    best = _best_interleaved(fns, args.repeat)
+    renderer.close()
+    cpu_r, wall_r = best["render"]
+    return (res, mode, prims, tris, n_frames / cpu_r, n_frames / wall_r,
+            [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0]) for e in cfgs],
+            None)
 
 
 def _stock_pyrender(args, res: int) -> dict:

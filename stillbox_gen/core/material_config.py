@@ -53,6 +53,9 @@ class MaterialConfig:
     exposure: float = 2.2
     # Side (px) of each face of the per-scene cube map mirrored by glossy and mirror objects.
     environment_size: int = 64
+    # The cube map shows the box's walls only (the default: its six faces redraw 12 triangles
+    # instead of the whole scene, ~3x cheaper per scene at 64 px) or the objects too.
+    environment_objects: bool = False
 
 
 def validate_materials(m: MaterialConfig, check) -> None:

@@ -50,7 +50,13 @@ from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
 from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
-from .shading import MaterialProgram, face_intrinsics, face_views, upload_cube_map  # noqa: E402
+from .shading import (  # noqa: E402
+    WALL_ATTRIBUTES,
+    MaterialProgram,
+    face_intrinsics,
+    face_views,
+    upload_cube_map,
+)
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
 
@@ -94,6 +100,10 @@ void main() {
     zdepth = v_z;
 }
 """
+
+def _f32(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float32)
+
 
 _FLIP_ROWS = np.diag([1.0, -1.0, 1.0, 1.0])  # GL rows are bottom-up; render them top-down
 _GL_TYPES = ("buffers", "vertex_arrays", "textures", "framebuffers", "renderbuffers", "programs")
@@ -159,6 +169,9 @@ class GLContext:
         self._material: MaterialProgram | None = None  # compiled on the first shaded scene
         self._shaded = False  # the current scene uses the material program
         self._cube: int | None = None  # the current scene's cube map
+        self._env_draws: list[tuple[int, int, int, int, int]] = []  # what the cube map shows
+        self._runs: list[tuple] = []  # material scenes: (tex, vao, byte offset, count, (8,) f32)
+        self._env_runs: list[tuple] = []
         self._driver_id: str | None = None
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
@@ -208,8 +221,9 @@ class GLContext:
         gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
 
-    def _draw(self, T_cam_world, clip_from_cam):
-        """Clear the bound framebuffer and draw the current scene from ``T_cam_world``."""
+    def _draw(self, T_cam_world, clip_from_cam, runs=None):
+        """Clear the bound framebuffer and draw the current scene from ``T_cam_world``
+        (material scenes: ``runs``, default the scene's)."""
         # rows flipped: GL reads rows bottom-up, the images are top-down
         PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
         zrow = T_cam_world[2].astype(np.float32)
@@ -222,10 +236,21 @@ class GLContext:
         gl.glClearBufferfv(A.GL_COLOR, 1, self._zero4.ctypes.data)
         gl.glClearBufferfv(A.GL_DEPTH, 0, self._one.ctypes.data)
         bind_texture, bind_vao, draw = gl.glBindTexture, gl.glBindVertexArray, gl.glDrawElements
-        for tex, vao, _vbo, _ebo, count in self._draws:
-            bind_texture(A.GL_TEXTURE_2D, tex)
-            bind_vao(vao)
-            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
+        if not self._shaded:
+            for tex, vao, _vbo, _ebo, count in self._draws:
+                bind_texture(A.GL_TEXTURE_2D, tex)
+                bind_vao(vao)
+                draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
+            return
+        set_material, loc = gl.glUniform4fv, self._material.loc["material"]
+        bound = None
+        for tex, vao, offset, count, attrs in self._runs if runs is None else runs:
+            if bound != (tex, vao):
+                bind_texture(A.GL_TEXTURE_2D, tex)
+                bind_vao(vao)
+                bound = (tex, vao)
+            set_material(loc, 2, attrs.ctypes.data)
+            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, offset)
 
     def _render_environment(self, shading):
         """The scene's cube map: six 90-degree views from ``shading.env_origin`` with the
@@ -235,14 +260,12 @@ class GLContext:
         faces = np.empty((6, size, size, 3), np.uint8)
         self._bind_fbo(size, size)
         gl.glUniform1f(self._material.loc["use_env"], 0.0)
-        if self.owner.cull_back_faces:
-            gl.glDisable(A.GL_CULL_FACE)  # the face frames are mirrored: windings flip
+        gl.glFrontFace(A.GL_CCW)  # the face frames are mirrored: windings flip back
         gl.glReadBuffer(A.GL_COLOR_ATTACHMENT0)
         for i, T in enumerate(face_views(shading.env_origin)):
-            self._draw(T, clip)
+            self._draw(T, clip, self._env_runs if self._env_draws else None)
             gl.glReadPixels(0, 0, size, size, A.GL_RGB, A.GL_UNSIGNED_BYTE, faces[i].ctypes.data)
-        if self.owner.cull_back_faces:
-            gl.glEnable(A.GL_CULL_FACE)
+        gl.glFrontFace(A.GL_CW)
         gl.glUniform1f(self._material.loc["use_env"], 1.0)
         self._cube = upload_cube_map(gl, faces)
 
@@ -286,12 +309,17 @@ class GLContext:
         for tid in ids:
             self._texture(tid)
         self._evict_textures(keep=set(ids))
-        for tid, mesh in meshes.items():
-            vao, vbo, ebo, count = upload_mesh(gl, mesh)
-            self._draws.append((self._textures[tid], vao, vbo, ebo, count))
-        gl.glBindVertexArray(0)
         shading = getattr(meshes, "shading", None)
         self._shaded = shading is not None
+        for tid, mesh in meshes.items():
+            vao, vbo, ebo, count = upload_mesh(gl, mesh, normals=self._shaded)
+            self._draws.append((self._textures[tid], vao, vbo, ebo, count))
+            if self._shaded:
+                self._runs += [(order, self._textures[tid], vao, 12 * f0, 3 * nf, _f32(attrs))
+                               for f0, nf, attrs, order in meshes.ranges[tid]]
+        gl.glBindVertexArray(0)
+        # front to back (ties keep their mesh order): hidden fragments fail the depth test early
+        self._runs = [r[1:] for r in sorted(self._runs, key=lambda r: r[0])]
         if shading is None:
             gl.glUseProgram(self._program)
         else:
@@ -301,6 +329,12 @@ class GLContext:
                 gl.glBindVertexArray(0)
             gl.glUseProgram(self._material.program)
             self._material.set_scene(gl, shading)
+            for tid, mesh in getattr(meshes, "environment", None) or ():
+                tex = self._texture(tid)
+                vao, vbo, ebo, count = upload_mesh(gl, mesh, normals=True)
+                self._env_draws.append((tex, vao, vbo, ebo, count))
+                self._env_runs.append((tex, vao, 0, count, _f32(WALL_ATTRIBUTES)))
+            gl.glBindVertexArray(0)
             if shading.env_size:
                 self._render_environment(shading)
         self._check("scene upload")
@@ -308,10 +342,11 @@ class GLContext:
         self._scene_sig = self._signature(meshes)
 
     def _free_scene(self):
-        if self._draws:  # one call per object type
-            gl.delete(gl.glDeleteVertexArrays, [d[1] for d in self._draws])
-            gl.delete(gl.glDeleteBuffers, [b for d in self._draws for b in d[2:4]])
-        self._draws = []
+        for draws in (self._draws, self._env_draws):
+            if draws:  # one call per object type
+                gl.delete(gl.glDeleteVertexArrays, [d[1] for d in draws])
+                gl.delete(gl.glDeleteBuffers, [b for d in draws for b in d[2:4]])
+        self._draws, self._env_draws, self._runs, self._env_runs = [], [], [], []
         if self._cube is not None:
             gl.delete(gl.glDeleteTextures, [self._cube])
             self._cube = None

@@ -118,25 +118,24 @@ def upload_texture(gl, img: np.ndarray, mip_cache=None, driver: str = "") -> int
     return tex
 
 
-def upload_mesh(gl, mesh) -> tuple[int, int, int, int]:
+def upload_mesh(gl, mesh, normals: bool = False) -> tuple[int, int, int, int]:
     """Interleaved ``position(3) uv(2) light(1)`` float32 VBO + uint32 EBO in a new VAO
     (``light`` = 1 where the mesh has none; normals are not needed: lighting is per vertex).
-    A mesh with ``material`` ``(V, 8)`` (the material shader, :mod:`gl.shading`) also gets
-    ``normal(3)`` at location 3 and its material as two vec4 at locations 4 and 5."""
+    ``normals=True`` (the material shader, :mod:`gl.shading`, lights per fragment): also
+    ``normal(3)`` at location 3."""
     pos = np.asarray(mesh.positions, dtype=np.float32)
     uv = np.asarray(mesh.uv, dtype=np.float32)
     light = getattr(mesh, "light", None)
     light = np.ones(len(pos), np.float32) if light is None else np.asarray(light, np.float32)
-    material = getattr(mesh, "material", None)
     faces = np.ascontiguousarray(mesh.faces, dtype=np.uint32)
     if (not (pos.shape[0] == uv.shape[0] == light.shape[0])
             or faces.ndim != 2 or faces.shape[1] != 3):
         raise ValueError(f"bad mesh shapes {pos.shape} {uv.shape} {light.shape} {faces.shape}")
     columns = [pos, uv, light[:, None]]
     layout = [(0, 3, 0), (1, 2, 12), (2, 1, 20)]  # (location, floats, byte offset)
-    if material is not None:
-        columns += [np.asarray(mesh.normals, np.float32), np.asarray(material, np.float32)]
-        layout += [(3, 3, 24), (4, 4, 36), (5, 4, 52)]
+    if normals:
+        columns.append(np.asarray(mesh.normals, np.float32))
+        layout.append((3, 3, 24))
     data = np.ascontiguousarray(np.hstack(columns), dtype=np.float32)
     stride = 4 * data.shape[1]
     vao = gl.gen(gl.glGenVertexArrays, 1)[0]

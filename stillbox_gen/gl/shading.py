@@ -1,9 +1,10 @@
 """The material shader of :mod:`stillbox_gen.gl.context` and the per-scene cube map it mirrors.
 
-Used for scenes whose meshes carry material attributes (``stillbox_gen.world.materials.
-ShadedMeshes``; ``materials.mode = "original"``); matte scenes keep the context's Lambertian
-program and format 3's bytes. Per fragment, in the world frame (n: interpolated unit normal,
-v: towards the eye, l_i / w_i: the world-fixed lights and their shares):
+Used for scenes that come with materials (``stillbox_gen.world.materials.ShadedMeshes``;
+``materials.mode = "original"``): each run of faces of one material is a draw with its
+material as a uniform (per-vertex attributes cost more vertex work on llvmpipe); matte scenes
+keep the context's Lambertian program and format 3's bytes. Per fragment, in the world frame
+(n: interpolated unit normal, v: towards the eye, l_i / w_i: the world-fixed lights, shares):
 
     diffuse  = (1 - metal) albedo (ambient + (1 - ambient) sum_i w_i max(0, n.l_i))
     specular = (1 - ambient) sum_i w_i pi D G F / (4 (n.v)(n.l_i)) (n.l_i)   GGX, Smith-Schlick G,
@@ -11,12 +12,14 @@ v: towards the eye, l_i / w_i: the world-fixed lights and their shares):
     colour   = exposure (diffuse + specular) + reflection F_r(n.v) env(reflect(-v, n))
 
 in linear light: textures, base colours and the cube map are display values, decoded with
-gamma 2.2, and the colour is clamped to [0, 1] and encoded back (what Blender's renders of the
-original did with sRGB). ``albedo`` = base colour x texture (or the base colour alone),
+gamma 2 (``x * x``; sRGB is close to gamma 2.2, and pow() is ~3x dearer on llvmpipe), and the
+colour is clamped to [0, 1] and encoded back (``sqrt``), as a renderer like Blender does with
+sRGB. ``albedo`` = base colour x texture (or the base colour alone),
 ``F0`` = f0 (dielectric) or the albedo (metal). The diffuse term is ``albedo x irradiance``
 (not ``albedo / pi``), so the specular BRDF carries the matching factor pi. ``env`` is a cube
-map rendered once per scene from ``env_origin`` with the same shader minus the reflection (so
-mirrors show the box and the other objects, lit, but not each other's reflections),
+map rendered once per scene from ``env_origin`` with the same shader minus the reflection, of
+the box's walls (``ShadedMeshes.environment``; with ``materials.environment_objects`` of the
+objects too, lit, but not of each other's reflections),
 mipmapped; rough surfaces read a blurrier level (``log2(size) sqrt(alpha)``). The depth output
 is the matte program's: the same planar z-depth, so depth stays exact whatever the material.
 """
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..world.materials import WALL_ATTRIBUTES  # noqa: F401 - the walls' material, for context
 from . import api as A
 from .objects import compile_program, validate_program
 
@@ -35,16 +39,12 @@ VERTEX = """
 layout(location = 0) in vec3 position;   // world frame, metres
 layout(location = 1) in vec2 uv;
 layout(location = 3) in vec3 normal;     // world frame, unit
-layout(location = 4) in vec4 m0;         // base rgb, texture weight
-layout(location = 5) in vec4 m1;         // f0, roughness (GGX alpha), metal, reflection
 uniform mat4 PV;
 uniform vec4 zrow;
 out vec2 v_uv;
 out float v_z;
 out vec3 v_pos;
 out vec3 v_nrm;
-out vec4 v_m0;
-out vec4 v_m1;
 void main() {
     vec4 p = vec4(position, 1.0);
     gl_Position = PV * p;
@@ -52,8 +52,6 @@ void main() {
     v_uv = uv;
     v_pos = position;
     v_nrm = normal;
-    v_m0 = m0;
-    v_m1 = m1;
 }
 """
 
@@ -63,8 +61,8 @@ in vec2 v_uv;
 in float v_z;
 in vec3 v_pos;
 in vec3 v_nrm;
-in vec4 v_m0;
-in vec4 v_m1;
+uniform vec4 material[2];  // per draw (one run of faces of one material, world.materials):
+                           // base rgb, texture weight; f0, roughness (GGX alpha), metal, reflection
 uniform sampler2D tex;
 uniform samplerCube env;
 uniform vec4 lights[MAX_LIGHTS];  // xyz: unit direction towards the light; w: its share
@@ -77,17 +75,20 @@ uniform float env_lod;                // log2 of the cube face size
 layout(location = 0) out vec4 color;
 layout(location = 1) out float zdepth;
 const float PI = 3.14159265358979;
+float pow5(float x) { float x2 = x * x; return x2 * x2 * x; }
 void main() {
     // Colours (textures, base colours, the cube map) are display values: decoded to linear
-    // light for shading, the result encoded back (gamma 2.2), as a renderer like Blender does.
-    vec3 base = pow(v_m0.rgb, vec3(2.2));
-    vec3 albedo = mix(base, base * pow(texture(tex, v_uv).rgb, vec3(2.2)), v_m0.a);
-    float f0 = v_m1.x, a = max(v_m1.y, 0.002), metal = v_m1.z, refl = v_m1.w;
+    // light for shading (gamma 2: x * x; pow() is ~3x dearer on llvmpipe), encoded back.
+    vec4 m0 = material[0], m1 = material[1];
+    vec3 base = m0.rgb * m0.rgb;
+    vec3 t = texture(tex, v_uv).rgb;
+    vec3 albedo = mix(base, base * t * t, m0.a);
+    float f0 = m1.x, a = max(m1.y, 0.002), metal = m1.z, refl = m1.w;
     vec3 n = normalize(v_nrm);
     vec3 v = normalize(eye.xyz - v_pos);
     float nv = max(dot(n, v), 1e-4);  // interpolated normals may face away at silhouettes
     vec3 F0 = mix(vec3(f0), albedo, metal);
-    float glossy = (f0 > 0.0 || metal > 0.0) ? 1.0 : 0.0;
+    bool glossy = f0 > 0.0 || metal > 0.0;
     float direct = n_lights == 0 ? 1.0 : 0.0;  // no lights: unlit, as the matte program
     vec3 spec = vec3(0.0);
     float a2 = a * a, k = 0.5 * a;
@@ -96,21 +97,23 @@ void main() {
         float nl = dot(n, l);
         if (nl <= 0.0) continue;
         direct += lights[i].w * nl;
+        if (!glossy) continue;  // diffuse surfaces (the walls: most pixels) skip the lobe
         vec3 h = normalize(l + v);
         float nh = max(dot(n, h), 0.0), vh = max(dot(v, h), 0.0);
         float d = nh * nh * (a2 - 1.0) + 1.0;
         float D = a2 / (PI * d * d);
         float G = nv / (nv * (1.0 - k) + k) * nl / (nl * (1.0 - k) + k);
-        vec3 F = F0 + (1.0 - F0) * pow(1.0 - vh, 5.0);
+        vec3 F = F0 + (1.0 - F0) * pow5(1.0 - vh);
         spec += lights[i].w * PI * D * G * F / (4.0 * nv);  // (n.l) cancels
     }
     vec3 c = exposure * ((1.0 - metal) * albedo * (ambient + (1.0 - ambient) * min(direct, 1.0))
-                         + glossy * (1.0 - ambient) * spec);
+                         + (1.0 - ambient) * spec);
     if (refl > 0.0 && use_env > 0.0) {
-        vec3 Fr = F0 + (max(vec3(1.0 - a), F0) - F0) * pow(1.0 - nv, 5.0);
-        c += refl * Fr * pow(textureLod(env, reflect(-v, n), env_lod * sqrt(a)).rgb, vec3(2.2));
+        vec3 Fr = F0 + (max(vec3(1.0 - a), F0) - F0) * pow5(1.0 - nv);
+        vec3 e = textureLod(env, reflect(-v, n), env_lod * sqrt(a)).rgb;
+        c += refl * Fr * e * e;
     }
-    color = vec4(pow(clamp(c, 0.0, 1.0), vec3(1.0 / 2.2)), 1.0);
+    color = vec4(sqrt(clamp(c, 0.0, 1.0)), 1.0);
     zdepth = v_z;
 }
 """.replace("MAX_LIGHTS", str(MAX_LIGHTS))
@@ -118,7 +121,7 @@ void main() {
 # Cube face i (GL_TEXTURE_CUBE_MAP_POSITIVE_X + i: +X, -X, +Y, -Y, +Z, -Z) seen by a camera
 # whose x / y / z axes (OpenCV: right, down, forward) are the face's s, t and major axes
 # (the GL spec's cube map table), so the top-down readback is the face's t = 0 row first.
-# These frames are mirrored (det -1): the pass draws without face culling.
+# These frames are mirrored (det -1): the pass swaps the front-face winding.
 _FACE_AXES = np.array([
     [[0, 0, -1], [0, -1, 0], [1, 0, 0]],
     [[0, 0, 1], [0, -1, 0], [-1, 0, 0]],
@@ -148,7 +151,7 @@ class MaterialProgram:
     """The compiled material program and its uniform locations (one per GL context)."""
 
     NAMES = ("PV", "zrow", "tex", "env", "lights", "n_lights", "ambient", "exposure", "eye",
-             "use_env", "env_lod")
+             "use_env", "env_lod", "material")
 
     def __init__(self, gl):
         self.program = compile_program(gl, VERTEX, FRAGMENT, validate=False)
@@ -184,18 +187,29 @@ class MaterialProgram:
         gl.glUniform4fv(self.loc["eye"], 1, eye.ctypes.data)
 
 
+def mip_chain(faces: np.ndarray) -> list[np.ndarray]:
+    """``faces (6, S, S, 3) uint8`` -> every mipmap level down to ``(6, 1, 1, 3)``: each texel
+    the rounded mean of the 2x2 texels above it (integer arithmetic: the same bytes on every
+    machine, and no per-process JIT of the driver's mipmap blit)."""
+    levels = [np.ascontiguousarray(faces)]
+    while levels[-1].shape[1] > 1:
+        x = levels[-1].astype(np.uint16)
+        s = x[:, 0::2, 0::2] + x[:, 1::2, 0::2] + x[:, 0::2, 1::2] + x[:, 1::2, 1::2]
+        levels.append(((s + 2) // 4).astype(np.uint8))
+    return levels
+
+
 def upload_cube_map(gl, faces: np.ndarray) -> int:
-    """``faces (6, S, S, 3) uint8`` (rows t = 0 first) -> a mipmapped cube map texture name,
-    bound to texture unit 1 (unit 0 is left active)."""
-    size = faces.shape[1]
+    """``faces (6, S, S, 3) uint8`` (rows t = 0 first, S a power of two) -> a mipmapped cube
+    map texture name (:func:`mip_chain`), bound to texture unit 1 (unit 0 is left active)."""
     tex = gl.gen(gl.glGenTextures, 1)[0]
     gl.glActiveTexture(A.GL_TEXTURE1)
     gl.glBindTexture(A.GL_TEXTURE_CUBE_MAP, tex)
-    for i in range(6):
-        face = np.ascontiguousarray(faces[i])
-        gl.glTexImage2D(A.GL_TEXTURE_CUBE_MAP_POSITIVE_X + i, 0, A.GL_RGB, size, size, 0,
-                        A.GL_RGB, A.GL_UNSIGNED_BYTE, face.ctypes.data)
-    gl.glGenerateMipmap(A.GL_TEXTURE_CUBE_MAP)
+    for level, data in enumerate(mip_chain(faces)):
+        size = data.shape[1]
+        for i in range(6):
+            gl.glTexImage2D(A.GL_TEXTURE_CUBE_MAP_POSITIVE_X + i, level, A.GL_RGB, size, size, 0,
+                            A.GL_RGB, A.GL_UNSIGNED_BYTE, data[i].ctypes.data)
     for name, value in ((A.GL_TEXTURE_MAG_FILTER, A.GL_LINEAR),
                         (A.GL_TEXTURE_MIN_FILTER, A.GL_LINEAR_MIPMAP_LINEAR),
                         (A.GL_TEXTURE_WRAP_S, A.GL_CLAMP_TO_EDGE),

@@ -7,7 +7,8 @@ the materials never change a geometry, texture or motion draw, and a primitive's
 not depend on the others'. The model and its parameters: :mod:`stillbox_gen.core.material_config`
 and docs/scenes.md ("Materials and the look").
 
-Per-vertex material attributes (:data:`ATTRIBUTES`, ``(V, 8) float32``): base colour r, g, b
+Material attributes (:data:`ATTRIBUTES`, ``(8,) float32`` per run of faces, a uniform of the
+shader): base colour r, g, b
 (linear multipliers in [0, 1]), texture weight (1 = base x texture, 0 = base alone), F0
 (dielectric Fresnel reflectance at normal incidence; metals take the base colour as F0),
 roughness (GGX alpha), metalness (0 or 1), reflection weight (1 = mirror the scene's cube
@@ -143,46 +144,78 @@ class SceneShading:
 
 
 class ShadedMeshes(dict):
-    """``texture id -> MeshData`` (each with ``material``, ``(V, 8) float32``) plus the scene's
-    :class:`SceneShading` as ``.shading``: what selects the material shader in the renderer.
-    A renderer that ignores both draws the same geometry (the fake and stock pyrender do)."""
+    """The ``texture id -> MeshData`` of :func:`meshes.scene_meshes` (the same objects) plus
+    what selects and feeds the material shader in the renderer:
+
+    - ``.shading``: the scene's :class:`SceneShading`;
+    - ``.ranges``: ``texture id -> [(first face, face count, (8,) float32 material, draw
+      order)]``, the runs of faces of one material in that mesh (one per primitive, walls
+      merged), each drawn with its material as a uniform, in ascending draw order (objects
+      by distance from ``env_origin``, walls last);
+    - ``.environment``: ``[(texture id, MeshData)]`` the cube map is rendered from (the six
+      walls, each of the walls' material), or None = the scene itself.
+
+    A renderer that ignores them draws the same geometry (the fake and stock pyrender do)."""
 
     shading: SceneShading
+    ranges: dict
+    environment: list | None = None
 
 
-_COUNTS: dict[tuple, int] = {}  # (kind, segments) -> vertices: the size does not matter
+_WALL_ORDER = float("inf")
+_COUNTS: dict[tuple, int] = {}  # (kind, segments) -> faces: the size does not matter
 
 
-def _vertex_count(p) -> int:
+def _face_count(p) -> int:
     key = (p.kind, tuple(p.segments))
     if key not in _COUNTS:
         from .mesh_primitives import primitive_mesh
 
-        _COUNTS[key] = primitive_mesh(p.kind, p.params, p.segments).num_vertices
+        _COUNTS[key] = primitive_mesh(p.kind, p.params, p.segments).num_faces
     return _COUNTS[key]
 
 
 def shaded_meshes(scene, meshes: dict, cfg: MaterialConfig, env_origin) -> ShadedMeshes:
-    """:func:`meshes.scene_meshes` output ``meshes`` with per-vertex material attributes
-    (vertex order of scene_meshes: groups by texture id in first-use order, walls -x .. +z then
-    primitives, members in order) and the scene's :class:`SceneShading`."""
+    """:func:`meshes.scene_meshes` output ``meshes`` with the material runs of each mesh (face
+    order of scene_meshes: groups by texture id in first-use order, walls -x .. +z then
+    primitives, members in order) and the scene's :class:`SceneShading`; ``env_origin``:
+    ``(3,)`` world point (m) the cube map is seen from."""
     box = scene.box
     keys = [str(t) for t in box.textures] + [str(p.texture) for p in scene.primitives]
     rows = [WALL_ATTRIBUTES] * 6 + [
         (p.material or Material("textured")).attributes() for p in scene.primitives]
-    counts = [4] * 6 + [_vertex_count(p) for p in scene.primitives]
+    faces = [2] * 6 + [_face_count(p) for p in scene.primitives]
+    # Draw order: objects nearest the path's middle first, walls last, so that the depth test
+    # rejects hidden fragments before they are shaded (the pixels do not depend on it).
+    mid = np.asarray(env_origin, np.float64).reshape(3)
+    order = [float(np.linalg.norm(p.T_world_obj[:3, 3] - mid)) for p in scene.primitives]
     groups: dict[str, list[int]] = {}
     for i, key in enumerate(keys):
         groups.setdefault(key, []).append(i)
-    out = ShadedMeshes()
+    out = ShadedMeshes(meshes)
+    out.ranges = {}
     for key, members in groups.items():
-        attrs = np.repeat(np.stack([rows[i] for i in members]), [counts[i] for i in members], 0)
-        mesh = meshes[key]
-        if len(attrs) != mesh.num_vertices:
-            raise MaterialError(f"texture group {key!r}: {len(attrs)} material rows for "
-                                f"{mesh.num_vertices} vertices")
-        out[key] = dataclasses.replace(mesh, material=np.ascontiguousarray(attrs))
+        runs: list[tuple[int, int, np.ndarray, float]] = []
+        f0 = 0
+        for i in members:
+            if runs and i < 6 and runs[-1][3] == _WALL_ORDER:  # walls sharing a photo
+                runs[-1] = (runs[-1][0], runs[-1][1] + faces[i], runs[-1][2], _WALL_ORDER)
+            else:
+                runs.append((f0, faces[i], rows[i], _WALL_ORDER if i < 6 else order[i - 6]))
+            f0 += faces[i]
+        if f0 != meshes[key].num_faces:
+            raise MaterialError(f"texture group {key!r}: {f0} faces in the material runs, "
+                                f"{meshes[key].num_faces} in the mesh")
+        out.ranges[key] = runs
     lights = getattr(scene, "lights", ())
+    if not cfg.environment_objects:
+        from .lighting import direct_light
+        from .meshes import box_meshes
+
+        out.environment = [
+            (key, dataclasses.replace(m, light=direct_light(m.normals, lights)))
+            for key, m in box_meshes(box.extents, box.T_world_box, box.textures,
+                                     box.texture_scale)]
     reflects = any(p.material is not None and p.material.reflection for p in scene.primitives)
     out.shading = SceneShading(
         np.array([lt.direction for lt in lights], np.float32).reshape(-1, 3),

@@ -63,8 +63,6 @@ class MeshData:
     normals: ``(V, 3) float32`` unit, outward (box walls: pointing into the box).
     light: ``(V,) float32`` direct light in [0, 1] from the scene's world-fixed lights
         (:mod:`stillbox_gen.world.lighting`), or None = unlit (1 everywhere).
-    material: ``(V, 8) float32`` per-vertex material attributes
-        (:data:`stillbox_gen.world.materials.ATTRIBUTES`), or None = matte (format 3's look).
 
     Arrays may be read-only views of shared caches (e.g. a sphere's UVs): copy to modify.
     """
@@ -74,15 +72,13 @@ class MeshData:
     faces: np.ndarray
     normals: np.ndarray
     light: np.ndarray | None = None
-    material: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         v = self.positions.shape[0]
         if (self.positions.shape != (v, 3) or self.uv.shape != (v, 2)
                 or self.normals.shape != (v, 3) or self.faces.ndim != 2
                 or self.faces.shape[1] != 3
-                or (self.light is not None and self.light.shape != (v,))
-                or (self.material is not None and self.material.shape != (v, 8))):
+                or (self.light is not None and self.light.shape != (v,))):
             raise ValueError(f"inconsistent mesh shapes: positions {self.positions.shape}, "
                              f"uv {self.uv.shape}, normals {self.normals.shape}, "
                              f"faces {self.faces.shape}")

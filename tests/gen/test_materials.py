@@ -114,12 +114,12 @@ def render(gl, scene, cfg):
     return gl.render(meshes, np.eye(4), K, 128, 128)
 
 
-def test_lit_wall_is_exposure_times_light_in_linear_light_then_gamma(gl):
+def test_lit_wall_is_exposure_times_light_in_linear_light_then_gamma_2(gl):
     light = Light(np.array([0.0, 0.0, -1.0]), 1.0)  # towards -z: lights the +z wall head-on
     for amb, exp in ((0.35, 2.2), (0.2, 1.0)):
         cfg = cfg_of(**{"materials.ambient": amb, "materials.exposure": exp}).materials
         rgb, depth = render(gl, box_scene(lights=[light]), cfg)
-        want = 255 * np.clip(exp * (np.array(WALL_RGB[5]) / 255) ** 2.2, 0, 1) ** (1 / 2.2)
+        want = 255 * np.sqrt(np.clip(exp * (np.array(WALL_RGB[5]) / 255) ** 2, 0, 1))
         assert np.abs(rgb[64, 64].astype(float) - want).max() <= 2.0, (rgb[64, 64], want)
         assert depth[64, 64] == pytest.approx(20.0, rel=1e-6)
 
