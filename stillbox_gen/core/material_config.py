@@ -50,7 +50,7 @@ class MaterialConfig:
     # Light: the ambient sky's share of a white surface's brightness when it faces every light,
     # and the exposure that scales everything (1 = that surface at exactly 1, white).
     ambient: float = 0.35
-    exposure: float = 2.2
+    exposure: float = 2.1
     # Side (px) of each face of the per-scene cube map mirrored by glossy and mirror objects.
     environment_size: int = 64
     # The cube map shows the box's walls only (the default: its six faces redraw 12 triangles

@@ -165,3 +165,17 @@ def test_depth_does_not_depend_on_the_material(gl):
         r.close()
     assert depth_m.tobytes() == depth_s.tobytes()
     assert rgb_m2.tobytes() == rgb_m.tobytes() and rgb_s.tobytes() != rgb_m.tobytes()
+
+
+def test_materials_flag_selects_the_mode(tmp_path, capsys):
+    from stillbox_gen.cli import main
+
+    for flag, mode in ((["--materials", "matte"], "matte"), ([], "original")):
+        assert main(["generate", "--preset", "tiny", "--out", str(tmp_path / "x"),
+                     "--print-config", *flag]) == 0
+        assert json.loads(capsys.readouterr().out)["materials"]["mode"] == mode
+    assert main(["generate", "--preset", "tiny", "--out", str(tmp_path / "y"),
+                 "--set", "materials.kind_shares=1,1,0,0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "materials.kind_shares" in err[0]
+    assert not (tmp_path / "y").exists()
