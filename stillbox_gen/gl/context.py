@@ -46,12 +46,14 @@ if not hasattr(np, "infty"):  # numpy >= 2: pyrender.mesh uses np.infty
 
 assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_PLATFORM first"
 
+from ..world.materials import WALL_ATTRIBUTES  # noqa: E402
 from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
 from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 from .shading import (  # noqa: E402
-    WALL_ATTRIBUTES,
+    MATTE_FRAGMENT,
+    MATTE_VERTEX,
     MaterialProgram,
     face_intrinsics,
     face_views,
@@ -59,47 +61,6 @@ from .shading import (  # noqa: E402
 )
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
-
-_VERTEX = """
-#version 330 core
-layout(location = 0) in vec3 position;   // world frame, metres
-layout(location = 1) in vec2 uv;         // u right, v up (REPEAT)
-layout(location = 2) in float light;     // direct light of world-fixed lights, [0, 1]
-uniform mat4 PV;                         // clip <- world, rows flipped for top-down readback
-uniform vec4 zrow;                       // OpenCV camera z of a world point: dot(zrow, p)
-out vec2 v_uv;
-out float v_z;
-out float v_light;
-void main() {
-    vec4 p = vec4(position, 1.0);
-    gl_Position = PV * p;
-    v_z = dot(zrow, p);
-    v_uv = uv;
-    v_light = light;
-}
-"""
-
-_FRAGMENT = """
-#version 330 core
-in vec2 v_uv;
-in float v_z;
-in float v_light;
-uniform sampler2D tex;
-#ifdef LIT
-uniform float ambient;
-#endif
-layout(location = 0) out vec4 color;
-layout(location = 1) out float zdepth;
-void main() {
-    vec4 c = texture(tex, v_uv);
-#ifdef LIT
-    // Lambertian, lights fixed in the world (stillbox_gen.world.lighting): view-independent.
-    c.rgb *= ambient + (1.0 - ambient) * v_light;
-#endif
-    color = vec4(c.rgb, 1.0);
-    zdepth = v_z;
-}
-"""
 
 def _f32(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
@@ -136,11 +97,11 @@ class GLContext:
         gl.glPixelStorei(A.GL_UNPACK_ALIGNMENT, 1)
         gl.glPixelStorei(A.GL_PACK_ALIGNMENT, 1)
         defines = "#define LIT\n" if owner.shading == "lit" else ""
-        frag = _FRAGMENT.replace("#version 330 core\n", "#version 330 core\n" + defines, 1)
+        frag = MATTE_FRAGMENT.replace("#version 330 core\n", "#version 330 core\n" + defines, 1)
         # A bound VAO is needed while validating the program (core profile).
         self._dummy_vao = gl.gen(gl.glGenVertexArrays, 1)[0]
         gl.glBindVertexArray(self._dummy_vao)
-        self._program = compile_program(gl, _VERTEX, frag)
+        self._program = compile_program(gl, MATTE_VERTEX, frag)
         gl.glBindVertexArray(0)
         self._loc = {
             n: gl.glGetUniformLocation(self._program, n.encode())

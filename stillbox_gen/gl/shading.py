@@ -1,4 +1,4 @@
-"""The material shader of :mod:`stillbox_gen.gl.context` and the per-scene cube map it mirrors.
+"""The shaders of :mod:`stillbox_gen.gl.context` (matte and material) and the per-scene cube map.
 
 Used for scenes that come with materials (``stillbox_gen.world.materials.ShadedMeshes``;
 ``materials.mode = "original"``): each run of faces of one material is a draw with its
@@ -28,9 +28,51 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..world.materials import WALL_ATTRIBUTES  # noqa: F401 - the walls' material, for context
 from . import api as A
 from .objects import compile_program, validate_program
+
+#: The matte program (format 3's look, ``materials.mode = "matte"``): Lambertian from the
+#: per-vertex direct light of world-fixed lights (LIT defined) or the texture colour alone.
+MATTE_VERTEX = """
+#version 330 core
+layout(location = 0) in vec3 position;   // world frame, metres
+layout(location = 1) in vec2 uv;         // u right, v up (REPEAT)
+layout(location = 2) in float light;     // direct light of world-fixed lights, [0, 1]
+uniform mat4 PV;                         // clip <- world, rows flipped for top-down readback
+uniform vec4 zrow;                       // OpenCV camera z of a world point: dot(zrow, p)
+out vec2 v_uv;
+out float v_z;
+out float v_light;
+void main() {
+    vec4 p = vec4(position, 1.0);
+    gl_Position = PV * p;
+    v_z = dot(zrow, p);
+    v_uv = uv;
+    v_light = light;
+}
+"""
+
+MATTE_FRAGMENT = """
+#version 330 core
+in vec2 v_uv;
+in float v_z;
+in float v_light;
+uniform sampler2D tex;
+#ifdef LIT
+uniform float ambient;
+#endif
+layout(location = 0) out vec4 color;
+layout(location = 1) out float zdepth;
+void main() {
+    vec4 c = texture(tex, v_uv);
+#ifdef LIT
+    // Lambertian, lights fixed in the world (stillbox_gen.world.lighting): view-independent.
+    c.rgb *= ambient + (1.0 - ambient) * v_light;
+#endif
+    color = vec4(c.rgb, 1.0);
+    zdepth = v_z;
+}
+"""
 
 MAX_LIGHTS = 8
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stillbox_gen import pipeline
+from stillbox_gen import FORMAT_VERSION, pipeline
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.factories import make_renderer
 from stillbox_gen.gl import api as gl_api
@@ -163,7 +163,8 @@ def test_a_pillow_run_is_not_resumed_with_another_encoder(tmp_path):
     assert len(res.stderr.strip().splitlines()) == 1
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing touched
     info = json.loads((out / "dataset.json").read_text())
-    assert info["format_version"] == 3 and info["config"]["output"]["jpeg_encoder"] == "pillow"
+    assert info["format_version"] == FORMAT_VERSION  # the version this code writes (4)
+    assert info["config"]["output"]["jpeg_encoder"] == "pillow"
 
 
 def test_user_photo_edit_is_a_new_cache_entry(tmp_path):
