@@ -169,7 +169,7 @@ _COUNTS: dict[tuple, int] = {}  # (kind, segments) -> faces: the size does not m
 def _face_count(p) -> int:
     key = (p.kind, tuple(p.segments))
     if key not in _COUNTS:
-        from .mesh_primitives import primitive_mesh
+        from .primitives import primitive_mesh
 
         _COUNTS[key] = primitive_mesh(p.kind, p.params, p.segments).num_faces
     return _COUNTS[key]
