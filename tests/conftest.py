@@ -26,6 +26,7 @@ from fixtures import (  # noqa: E402, F401
     fake_rot_root,
     fast_path,
     frames,
+    one_torch_thread,
     tiny_dataset,
     tiny_root,
 )

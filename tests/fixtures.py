@@ -437,3 +437,15 @@ def nan_depths(root: Path, shards: tuple[str, ...], everywhere: bool) -> None:
             else:
                 z[0], z[5, 5] = np.nan, np.inf
             np.save(f, z)
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test: with other busy processes on 2 cores, 2 threads ran
+    3-11x slower. Modules use it with ``pytestmark = pytest.mark.usefixtures(...)``."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 from fixtures import run, write_box_root
 
 from trainer.checkpoint import load_checkpoint
@@ -19,12 +18,7 @@ TINY = ["--max-steps", "2", "--batch-size", "2", "--workers", "0", "--threads", 
         "--val-every", "2", "--image-every", "0", "--device", "cpu"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/fixtures.py
 
 
 @pytest.fixture(scope="module")

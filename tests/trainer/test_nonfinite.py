@@ -18,13 +18,7 @@ from trainer.errors import EXIT_NONFINITE, NonFiniteError
 from trainer.finite import all_finite, first_non_finite
 from trainer.methods import get_method, run_config
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/fixtures.py
 
 
 @pytest.fixture(scope="module")

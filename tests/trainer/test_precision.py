@@ -29,12 +29,7 @@ from trainer.models.posexpnet import PoseExpNet
 CPU = torch.device("cpu")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/fixtures.py
 
 
 @pytest.fixture(scope="module")

@@ -28,14 +28,7 @@ from trainer.methods.unsupervised import (
 )
 from trainer.models.posenet import PoseNet, pose_matrices, relative_to_target
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One torch thread: with other busy processes on 2 cores, 2 threads ran 3-11x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tests/fixtures.py
 
 
 def _gt_warp_errors(root, split="train", gap=1):
