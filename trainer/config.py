@@ -34,6 +34,7 @@ from stillbox_gen.core.coerce import short
 from stillbox_gen.core.dataclass_io import check_types, from_dict, option, to_dict
 
 from .errors import ConfigError
+from .schedule import SCHEDULES
 
 __all__ = ["DEFAULT_METHOD", "NOMINAL_DISPLACEMENT", "ConfigError", "DataConfig", "ModelConfig",
            "OptimConfig", "RunConfig", "TrainConfig"]
@@ -117,16 +118,23 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class OptimConfig:
-    optimizer: str = option("adam", "optimiser", ("adam", "sgd"))
+    optimizer: str = option("adam", "optimiser (adamw: Adam with decoupled weight decay)",
+                            ("adam", "adamw", "sgd"))
     lr: float = option(2e-4, "peak learning rate")
     momentum: float = option(0.9, "SGD momentum")
+    dampening: float = option(0.0, "SGD dampening (the 2017 DepthNet code: 0.9)")
+    nesterov: bool = option(False, "SGD with Nesterov momentum (needs dampening 0)")
     betas: tuple[float, float] = option((0.9, 0.999), "Adam betas")
-    weight_decay: float = option(0.0, "L2 weight decay")
-    schedule: str = option("constant", "LR schedule after warm-up", ("constant", "cosine", "step"))
+    weight_decay: float = option(0.0, "weight decay (L2 for adam / sgd, decoupled for adamw)")
+    schedule: str = option("constant", "LR schedule after warm-up, fitted to --max-steps or "
+                           "--time-budget (trainer.schedule)", SCHEDULES)
     warmup_steps: int = option(0, "linear LR warm-up steps")
     step_size: int = option(10000, "step schedule: multiply LR by gamma every step_size steps")
     gamma: float = option(0.5, "step schedule factor")
     grad_clip: float = option(0.0, "clip the global gradient norm (0 = off)")
+    # Why an option (issue 23): validation, best.pt and eval then see the averaged weights.
+    ema_decay: float = option(0.0, "weight EMA decay (e.g. 0.99; 0 = off): validation, "
+                                   "checkpoints, eval and infer use the averaged weights")
     # Fine-tuning a pretrained checkpoint (--init) on other data: trainer.finetune
     depthnet_lr_scale: float = option(1.0, "DepthNet's learning rate = lr x this (< 1 keeps a "
                                            "pretrained DepthNet near its start)")
@@ -138,6 +146,9 @@ class OptimConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     max_steps: int = option(1000, "optimiser steps in total (a resumed run continues to this)")
+    time_budget_min: float = option(0.0, "stop after this many minutes of training (0 = "
+                                         "none), the LR schedule fitted to it; --max-steps "
+                                         "still caps the steps")
     batch_size: int = option(32, "samples per step and per process")
     seed: int = option(0, "seed of weights init and of the data stream")
     device: str = option("auto", "auto (CUDA when present), cpu, cuda, cuda:N")
@@ -227,6 +238,13 @@ class RunConfig:
                "must be >= 0 (or null = auto)")
         _check(self.model.input_std > 0, "model.input_std", self.model.input_std, "must be > 0")
         _check(o.lr > 0, "optim.lr", o.lr, "must be > 0")
+        _check(o.weight_decay >= 0, "optim.weight_decay", o.weight_decay, "must be >= 0")
+        _check(0 <= o.ema_decay < 1, "optim.ema_decay", o.ema_decay, "must be in [0, 1)")
+        _check(0 <= o.dampening < 1, "optim.dampening", o.dampening, "must be in [0, 1)")
+        _check(not (o.nesterov and o.dampening), "optim.nesterov", o.nesterov,
+               "needs dampening 0")
+        _check(t.time_budget_min >= 0, "train.time_budget_min", t.time_budget_min,
+               "must be >= 0")
         _check(o.depthnet_lr_scale >= 0, "optim.depthnet_lr_scale", o.depthnet_lr_scale,
                "must be >= 0")
         _check(o.warmup_posenet >= 0, "optim.warmup_posenet", o.warmup_posenet, "must be >= 0")

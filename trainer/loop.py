@@ -37,11 +37,13 @@ from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
 from .data.streaming import is_stream, make_train_loader, train_datasets
 from .device import resolve_device, resolve_fast_path
+from .ema import WeightEMA
 from .errors import ConfigError
 from .feed import resolve_workers
 from .finetune import apply_phase, drop_frozen_grads, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
+from .schedule import BudgetClock, lr_factor
 
 # ----------------------------------------------------------------------------- setup helpers
 
@@ -59,30 +61,20 @@ def init_distributed(device_name: str) -> tuple[int, int, int]:
 
 
 def build_optimizer(params, cfg, device: torch.device) -> torch.optim.Optimizer:
-    """Adam (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD.
-    ``params``: parameters, or param groups (:func:`trainer.finetune.param_groups`)."""
+    """Adam or AdamW (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD
+    (momentum, dampening, Nesterov). ``params``: parameters, or param groups
+    (:func:`trainer.finetune.param_groups`)."""
     params = [p for p in params if isinstance(p, dict) or p.requires_grad]
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
+                               dampening=cfg.dampening, nesterov=cfg.nesterov,
                                weight_decay=cfg.weight_decay)
+    kind = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
     kw = dict(lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
     try:
-        return torch.optim.Adam(params, fused=True, **kw)
+        return kind(params, fused=True, **kw)
     except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, **kw)
-
-
-def lr_factor(step: int, cfg, max_steps: int) -> float:
-    """Multiplier of the peak LR at ``step``: linear warm-up, then constant / cosine / step."""
-    if cfg.warmup_steps and step < cfg.warmup_steps:
-        return (step + 1) / cfg.warmup_steps
-    s = step - cfg.warmup_steps
-    if cfg.schedule == "cosine":
-        span = max(1, max_steps - cfg.warmup_steps)
-        return 0.5 * (1.0 + math.cos(math.pi * min(s, span) / span))
-    if cfg.schedule == "step":
-        return cfg.gamma ** (s // cfg.step_size)
-    return 1.0
+        return kind(params, **kw)
 
 
 def _progress(total: int, initial: int, enabled: bool):
@@ -140,6 +132,10 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     ``config.json``, ``last.pt`` (every ``ckpt_every`` steps and at the end), ``best.pt``
     (lowest validation ``method.best_metric``), ``metrics.csv``, ``tb/`` (scalars, images, the
     config as text, hparams with the last validation results) and, at the end, ``curves.png``.
+    With ``train.time_budget_min`` the run also stops (validating and writing both checkpoints
+    as at its last step) once it has trained that long, across resumes; the LR schedule is
+    fitted to whichever limit ends it (:mod:`trainer.schedule`). With ``optim.ema_decay``,
+    validation and the checkpoints' ``models`` are the EMA weights (:mod:`trainer.ema`).
     Progress: a tqdm bar on a terminal, plain lines on stdout when it is not one (every
     ``train.progress_every`` seconds). With ``resume``,
     continues from ``run_dir/last.pt`` (models, optimiser, schedule, data stream position).
@@ -177,18 +173,23 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
             m.to(memory_format=torch.channels_last)
     params = [p for m in models.values() for p in m.parameters()]
     optimizer = build_optimizer(param_groups(models, cfg.optim), cfg.optim, device)
+    clock = BudgetClock(t.time_budget_min * 60.0)  # --time-budget: the schedule fits it
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps))
+        optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps, clock.fraction()))
+    ema = WeightEMA(models, cfg.optim.ema_decay) if cfg.optim.ema_decay > 0 else None
     start_step, best = 0, float("inf")
     if resume and (run_dir / "last.pt").is_file():
         state = load_checkpoint(run_dir / "last.pt", map_location=device)
-        load_models(state, models)
+        extra = _load_trained_weights(state, models, ema)
+        clock.already_s = float(extra.get("train_seconds", 0.0))
         if state.get("optimizer") is None:
             raise CheckpointError(f"{run_dir / 'last.pt'} holds weights only (no optimiser "
                                   "state): it cannot be resumed; start a run with --init")
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         start_step, best = int(state["step"]), float(state["best"])
+        if extra.get("best_metric", method.best_metric) != method.best_metric:
+            best = float("inf")  # best.pt was picked on another metric: the next val replaces it
     if world > 1:
         models = {n: _ddp(m, device) for n, m in models.items()}
 
@@ -218,8 +219,9 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if is_main:
         tb = (f"TensorBoard: tensorboard --logdir {logger.tb_dir}" if logger.tb_dir
               else "TensorBoard not installed: metrics.csv only")
-        print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}); {tb}",
-              flush=True)
+        budget = f", time budget {t.time_budget_min:g} min" if t.time_budget_min else ""
+        print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}"
+              f"{budget}); {tb}", flush=True)
         for line in notes:  # --stabilize auto, --init (trainer.finetune.init_models)
             print(line, flush=True)
     autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16
@@ -231,19 +233,25 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
 
     def checkpoint(path: Path, step: int, weights_only: bool = False) -> None:
         """last.pt: everything --resume needs; best.pt (weights_only): no optimiser state,
-        a third of the size, all that eval, infer and --init read."""
-        save_checkpoint(path, cfg=cfg, models=models, step=step, best=best,
-                        optimizer=None if weights_only else optimizer,
-                        scheduler=None if weights_only else scheduler)
+        a third of the size, all that eval, infer and --init read. With EMA, ``models`` are
+        the averaged weights and last.pt also holds the trained ones (trainer.ema)."""
+        extra = {"train_seconds": clock.elapsed(), "best_metric": method.best_metric}
+        if ema is not None and not weights_only:
+            extra["raw_models"] = {n: unwrap(m).state_dict() for n, m in models.items()}
+        save_checkpoint(path, cfg=cfg, models=ema.models if ema else models, step=step,
+                        best=best, optimizer=None if weights_only else optimizer,
+                        scheduler=None if weights_only else scheduler, extra=extra)
 
     results: dict[str, float] = {}
     step = start_step
     _sigterm_as_interrupt()
     tick, seen = time.perf_counter(), 0
     invalid, warned = torch.zeros((), dtype=torch.int64, device=device), False
+    clock.start()
+    end = _budget_spent(clock, world, device)  # a resumed run whose budget is already spent
     try:
         set_train_mode(models, cfg)
-        while step < t.max_steps:
+        while step < t.max_steps and not end:
             apply_phase(models, step, cfg, set_train_mode)  # --warmup-posenet: DepthNet frozen
             batch = batch_to(next(loader), device)
             with autocast:
@@ -254,15 +262,18 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
             if cfg.optim.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
             optimizer.step()
+            if ema is not None:
+                ema.update(models, step + 1)
             scheduler.step()
             step += 1
+            end = step == t.max_steps or _budget_spent(clock, world, device)
             seen += t.batch_size * world
             bar.update(1)
             lines.update(1, status)
             if "invalid_depth_px" in logs:
                 invalid += logs["invalid_depth_px"]  # stays on the device: no sync per step
 
-            if step % t.log_every == 0 or step == t.max_steps:
+            if step % t.log_every == 0 or end:
                 loss_value = float(loss.detach())
                 if not math.isfinite(loss_value):
                     raise FloatingPointError(f"loss is {loss_value} at step {step}")
@@ -280,16 +291,18 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
                           f"{step} steps were NaN/inf: left out of the loss (said once; "
                           "stillbox-gen verify lists the files)", file=sys.stderr)
 
-            if is_main and (step % t.val_every == 0 or step == t.max_steps):
-                imgs = t.image_every > 0 and (step % t.image_every == 0 or step == t.max_steps)
-                results, images = validate(method, models, val_loader, cfg, device, imgs)
+            if is_main and (step % t.val_every == 0 or end):
+                imgs = t.image_every > 0 and (step % t.image_every == 0 or end)
+                results, images = validate(method, ema.models if ema else models, val_loader,
+                                           cfg, device, imgs)
                 logger.scalars(step, {f"val/{k}": v for k, v in results.items()})
+                print(validation_line(step, results, method.best_metric), flush=True)
                 logger.images(step, {f"val/{k}": v for k, v in images.items()})
                 score = results.get(method.best_metric, float("nan"))
                 if math.isfinite(score) and score < best:
                     best = score
                     checkpoint(run_dir / "best.pt", step, weights_only=True)
-            if is_main and (step % t.ckpt_every == 0 or step == t.max_steps):
+            if is_main and (step % t.ckpt_every == 0 or end):
                 checkpoint(run_dir / "last.pt", step)
         if world > 1:
             dist.barrier()  # rank 0 may still be validating / saving
@@ -308,6 +321,42 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
     return results
+
+
+def _load_trained_weights(state: dict, models: dict[str, nn.Module],
+                          ema: WeightEMA | None) -> dict:
+    """A resumed run's weights: the trained ones (``extra["raw_models"]`` when the run kept an
+    EMA, else ``models``) into ``models``; the EMA from the checkpoint's ``models`` (or from
+    the trained weights when the run had none). Returns the checkpoint's ``extra``."""
+    extra = state.get("extra") or {}
+    raw = extra.get("raw_models")
+    load_models({"models": raw} if raw else state, models)
+    if ema is not None:
+        ema.load_state_dicts(state["models"] if raw else
+                             {n: unwrap(m).state_dict() for n, m in models.items()})
+    return extra
+
+
+def _budget_spent(clock: BudgetClock, world: int, device: torch.device) -> bool:
+    """Whether the time budget is used up; under DDP rank 0's clock decides for every rank
+    (ranks that disagreed would wait for each other forever)."""
+    if clock.budget_s <= 0:
+        return False
+    spent = clock.spent()
+    if world > 1:
+        flag = torch.tensor([float(spent)], device=device)
+        dist.broadcast(flag, 0)
+        spent = bool(flag.item())
+    return spent
+
+
+def validation_line(step: int, results: dict[str, float], best_metric: str) -> str:
+    """One stdout line per validation: the depth metrics that must be read together (Abs Rel
+    rewards shrinking far depths; RMSE and d<1.25 do not), then the rest."""
+    first = [k for k in ("abs_rel", "rmse", "a1", "rmse_log") if k in results]
+    rest = sorted(k for k in results if k not in first)
+    vals = ", ".join(f"{k} {results[k]:.4g}" for k in first + rest)
+    return f"val step {step}: {vals} (best.pt: lowest {best_metric})"
 
 
 def _sigterm_as_interrupt() -> None:

@@ -1,4 +1,5 @@
-"""Supervised DepthNet losses: multi-scale L1 on log depth (default) and the 2017 L1 in metres.
+"""Supervised DepthNet losses: multi-scale L1 on log depth (default), the same plus a
+scale-invariant term, and the 2017 L1 in metres.
 
 Why two: L1 in metres weights a pixel by its depth, so near pixels (where Abs Rel lives) get
 almost no say; predicting ~0 for a 0.6 m target costs as much as a 0.6 m slip at 40 m. On our
@@ -81,7 +82,37 @@ def multiscale_log_l1(preds: Sequence[torch.Tensor], target: torch.Tensor,
     return _multiscale(preds, target, weights, _log_l1)
 
 
-_LOSSES = {"l1": multiscale_l1, "log_l1": multiscale_log_l1}
+#: weight of the scale-invariant term of ``log_l1_si`` (docs/speedrun.md screens it)
+SI_WEIGHT = 0.5
+
+
+def _log_l1_si(p: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``mean |e| + SI_WEIGHT * mean_b std_b(e)`` with ``e = log p - log t`` over the valid
+    pixels (``t > 0``) of each image ``b``: the log L1 plus the spread of each image's log
+    error around its own mean, the part of the error that no scale factor can remove
+    (Eigen et al. 2014's scale-invariant error, as a standard deviation so it is in the log
+    L1's units). Images with fewer than 2 valid pixels add no spread."""
+    valid = t > 0
+    if not bool(valid.any()):
+        return t.new_zeros(())
+    e = torch.where(valid, p.clamp_min(LOG_EPS).log() - t.clamp_min(LOG_EPS).log(),
+                    torch.zeros_like(p))
+    n = valid.flatten(1).sum(1).to(e.dtype)  # (B,) valid pixels per image
+    mean = e.flatten(1).sum(1) / n.clamp_min(1)
+    var = (torch.where(valid, e - mean[:, None, None], torch.zeros_like(e)) ** 2
+           ).flatten(1).sum(1) / (n - 1).clamp_min(1)
+    spread = torch.where(n > 1, (var + 1e-12).sqrt(), torch.zeros_like(var))
+    return e.abs()[valid].mean() + SI_WEIGHT * spread.mean()
+
+
+def multiscale_log_l1_si(preds: Sequence[torch.Tensor], target: torch.Tensor,
+                         weights: Sequence[float] = LOSS_WEIGHTS_2017) -> torch.Tensor:
+    """:func:`multiscale_log_l1` plus, per scale, the scale-invariant term of
+    :func:`_log_l1_si`. Same shapes and units; float32; a scalar tensor."""
+    return _multiscale(preds, target, weights, _log_l1_si)
+
+
+_LOSSES = {"l1": multiscale_l1, "log_l1": multiscale_log_l1, "log_l1_si": multiscale_log_l1_si}
 SUPERVISED_LOSSES = tuple(_LOSSES)
 
 

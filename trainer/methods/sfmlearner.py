@@ -173,7 +173,9 @@ class SfMLearnerMethod:
 
     name = "sfmlearner"
     options_class = SfMLearnerOptions
-    best_metric = "abs_rel"  # P scale; switched to "photo" when the validation set has no depth
+    # P scale; RMSE log, not Abs Rel, which rewards shrinking far depths (docs/speedrun.md);
+    # switched to "photo" when the validation set has no depth
+    best_metric = "rmse_log"
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return build_models(cfg)
@@ -181,7 +183,7 @@ class SfMLearnerMethod:
     def train_datasets(self, cfg: RunConfig):
         o, d = cfg.options, cfg.data
         footage = is_footage_folder(d.root, d.val_split)
-        self.best_metric = "photo" if footage else "abs_rel"
+        self.best_metric = "photo" if footage else "rmse_log"
         kw = dict(image_size=o.image_size)
         return (open_sequences(d.root, d.train_split, o.seq_length, o.frame_gap, train=True,
                                seed=cfg.train.seed, flips=o.flips, **kw),
@@ -220,6 +222,7 @@ class SfMLearnerMethod:
             m = scaled_metrics(p.depth, gt, disp, d.nominal_displacement, d.max_depth,
                                output_displacement=p.output_displacement)
             out.update(abs_rel=m["pose_scale"]["abs_rel"], a1=m["pose_scale"]["a1"],
+                       rmse=m["pose_scale"]["rmse"], rmse_log=m["pose_scale"]["rmse_log"],
                        abs_rel_gt_median=m["gt_scale"]["abs_rel"])
         return out
 

@@ -38,7 +38,8 @@ class SupervisedOptions:
     LEGACY_VALUES: ClassVar[dict[str, Any]] = {"loss": "l1"}
 
     loss: str = option("log_l1", "log_l1: L1 on log depth (weights pixels by relative error; "
-                       "better on every metric in docs/training.md); l1: the 2017 recipe, L1 in "
+                       "better on every metric in docs/training.md); log_l1_si: the same plus a "
+                       "scale-invariant term (docs/speedrun.md); l1: the 2017 recipe, L1 in "
                        "metres", choices=SUPERVISED_LOSSES)
     loss_weights: tuple[float, ...] = option(LOSS_WEIGHTS_2017,
                                              "multi-scale loss weights, 1/4..1/64")
@@ -86,7 +87,9 @@ class SupervisedMethod:
 
     name = "supervised"
     options_class = SupervisedOptions
-    best_metric = "abs_rel"
+    # Why not Abs Rel (issue 23): it rewards shrinking far depths; a best.pt picked on it scored
+    # worse than a constant on RMSE and d<1.25. RMSE log is symmetric in over / under.
+    best_metric = "rmse_log"
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return {"depthnet": build_depthnet(cfg.model)}
@@ -146,7 +149,8 @@ class SupervisedMethod:
         m = scaled_metrics(out, batch.depth, batch.displacement, d.nominal_displacement,
                            d.max_depth, scales=("pose_scale",))["pose_scale"]
         l1 = (out - batch.target).abs().mean(dim=(-2, -1))
-        return {"abs_rel": m["abs_rel"], "mae": m["mae"], "a1": m["a1"], "l1_nominal": l1}
+        return {"abs_rel": m["abs_rel"], "rmse": m["rmse"], "a1": m["a1"],
+                "rmse_log": m["rmse_log"], "mae": m["mae"], "l1_nominal": l1}
 
     def visualize(self, models, batch: PairBatch, cfg: RunConfig) -> dict[str, np.ndarray]:
         return visualize_pair(models["depthnet"], batch, cfg.options.stabilized)

@@ -316,7 +316,8 @@ def depth_metrics_for(f: Forward, batch: SequenceBatch, d) -> dict[str, torch.Te
     pred = F.interpolate(f.depths[0], gt.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
     m = scaled_metrics(pred, gt, disp, d.nominal_displacement, d.max_depth)
     return {"abs_rel": m["pose_scale"]["abs_rel"], "a1": m["pose_scale"]["a1"],
-            "rmse": m["pose_scale"]["rmse"], "abs_rel_gt_median": m["gt_scale"]["abs_rel"]}
+            "rmse": m["pose_scale"]["rmse"], "rmse_log": m["pose_scale"]["rmse_log"],
+            "abs_rel_gt_median": m["gt_scale"]["abs_rel"]}
 
 
 class UnsupervisedMethod:
@@ -324,7 +325,9 @@ class UnsupervisedMethod:
 
     name = "unsupervised"
     options_class = UnsupervisedOptions
-    best_metric = "abs_rel"  # switched to "photo" when the validation set has no depth
+    # RMSE log, not Abs Rel, which rewards shrinking far depths (docs/speedrun.md); switched
+    # to "photo" when the validation set has no depth
+    best_metric = "rmse_log"
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return build_models(cfg)
@@ -334,7 +337,7 @@ class UnsupervisedMethod:
         footage = is_footage_folder(d.root, d.val_split)
         if o.supervise_depth and is_footage_folder(d.root, d.train_split):
             raise ConfigError(f"--supervise-depth needs GT depth: {d.root} is a footage folder")
-        self.best_metric = "photo" if footage else "abs_rel"
+        self.best_metric = "photo" if footage else "rmse_log"
         kw = dict(image_size=o.image_size)
         train = open_sequences(d.root, d.train_split, o.seq_length, o.frame_gap, train=True,
                                seed=cfg.train.seed, flips=o.flips,
