@@ -183,11 +183,14 @@ class RunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     options: Any = None
     init: str | None = None  # checkpoint whose weights initialise the models (--init)
+    # The named recipe applied (trainer.recipes; "" = none: a config built field by field, or
+    # saved before recipes existed). A label: every value it set is in the sections too.
+    recipe: str = ""
 
     SECTIONS = ("data", "model", "optim", "train")
 
     def to_dict(self) -> dict[str, Any]:
-        d = {"method": self.method, "init": self.init}
+        d = {"method": self.method, "init": self.init, "recipe": self.recipe}
         for s in self.SECTIONS:
             d[s] = to_dict(getattr(self, s))
         d["options"] = to_dict(self.options)
@@ -205,6 +208,9 @@ class RunConfig:
         method = data.get("method", DEFAULT_METHOD)
         if not isinstance(method, str) or not isinstance(data.get("init"), (str, type(None))):
             raise ConfigError("run config: method and init must be strings")
+        if not isinstance(data.get("recipe", ""), str):
+            raise ConfigError(f"run config: recipe must be a string, got "
+                              f"{short(data.get('recipe'))}")
         opts = data.get("options")
         if not isinstance(opts, (dict, type(None))):
             raise ConfigError(f"run config: options must be a JSON object, got {short(opts)}")
@@ -215,7 +221,7 @@ class RunConfig:
                                                            OptimConfig, TrainConfig),
                                       strict=True)}
         return RunConfig(
-            method=method, init=data.get("init"), **sections,
+            method=method, init=data.get("init"), recipe=data.get("recipe", ""), **sections,
             options=from_dict(opts_cls, _with_legacy(opts_cls, opts), ConfigError, "options."),
         ).validate()
 

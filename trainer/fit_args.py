@@ -8,7 +8,11 @@ Flags are derived from the config dataclasses and from the chosen method's optio
 - ``--config FILE``: a run config (a run's ``config.json``, or any RunConfig JSON): a new run
   with the same settings, so ``fit --config A/config.json --out B`` repeats run A and
   ``B/config.json`` equals ``A/config.json``;
-- otherwise the defaults of ``--method`` (:data:`trainer.methods.DEFAULT_METHOD`).
+- otherwise the defaults of ``--method`` (:data:`trainer.methods.DEFAULT_METHOD`) with that
+  method's default recipe (:data:`trainer.recipes.DEFAULT_RECIPES`).
+
+``--recipe NAME`` (:mod:`trainer.recipes`) applies a named recipe on top of that start (a new
+run only), under the flags given.
 
 Used by ``fit`` (:mod:`trainer.cli`) and by the rotation study's ``--train``
 (:mod:`trainer.studies.rotation`).
@@ -30,8 +34,11 @@ from .data.pairs import load_sequences
 from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
 from .methods import DEFAULT_METHOD, METHODS, config_from_dict, options_class, run_config
+from .recipes import apply_recipe, default_recipe, recipe_names
 
 PROG = "stillbox-train"
+#: ``--max-steps`` of a ``--time-budget`` run that gives none: no cap that a budget reaches.
+BUDGET_STEP_CAP = 10**9
 SECTIONS = {"data": DataConfig, "model": ModelConfig, "optim": OptimConfig, "train": TrainConfig}
 
 
@@ -46,6 +53,12 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="RUN_CONFIG",
                    help="start from a run's saved config.json (flags given here override): "
                    "fit --config A/config.json --out B repeats run A")
+    names = recipe_names(method)
+    if names:
+        p.add_argument("--recipe", choices=names,
+                       help=f"named training recipe applied under the flags given (default "
+                       f"{default_recipe(method)}; original = the published recipe, "
+                       "docs/speedrun.md)")
     p.add_argument("--init", help="checkpoint whose weights initialise the models "
                    "(progressive resolution: fine-tune a 64 px run at 128 px)")
     p.add_argument("--fp32", action="store_true",
@@ -53,6 +66,9 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
                    "defaults are bf16 + channels_last, as accurate and faster on CPU)")
     for title, cls in SECTIONS.items():
         add_flags(p, cls, title, rename={"root": "--data"} if title == "data" else None)
+    budget = p._option_string_actions["--time-budget-min"]  # also --time-budget MIN
+    budget.option_strings.append("--time-budget")
+    p._option_string_actions["--time-budget"] = budget
     workers = p._option_string_actions["--workers"]  # the data.workers flag: auto or N
     workers.type, workers.metavar = workers_value, "auto|N"
     workers.help = workers.help.replace("(default: None)", "(default: auto)")
@@ -79,6 +95,7 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
     pre = OneLineParser(add_help=False, help_hint=True, prog=f"{PROG} fit")
     pre.add_argument("--method", default=None)
     pre.add_argument("--config", default=None)
+    pre.add_argument("--recipe", default=None)
     known, _ = pre.parse_known_args(argv)
     run_dir = None
     for i, a in enumerate(argv):  # --out is needed to find a run to resume, before parsing
@@ -91,6 +108,9 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
     if "--resume" in argv and saved is not None and not resume:
         raise UsageError(f"--resume: {run_dir} holds no run (no config.json); drop --resume "
                          "to start one")
+    if resume and known.recipe:
+        raise UsageError(f"--recipe starts a new run; --resume continues {run_dir} with its "
+                         "own recipe (its config.json): drop --recipe")
     if resume and known.config:
         raise UsageError("--config starts a new run from a saved config; --resume continues "
                          f"{run_dir} with its own config.json: give one of them")
@@ -105,6 +125,11 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
         base = run_config(method=known.method or DEFAULT_METHOD)
     args = fit_parser(base.method).parse_args(argv)
     cfg = base
+    recipe = args.recipe if "recipe" in args else None
+    if recipe is None and source is None:
+        recipe = default_recipe(cfg.method) or None
+    if recipe is not None:
+        cfg = apply_recipe(cfg, recipe)
     for title, cls in SECTIONS.items():
         given = flag_values(args, cls, title)
         if title == "train" and args.fp32:
@@ -112,6 +137,8 @@ def build_fit_config(argv: list[str]) -> tuple[RunConfig, Path, bool]:
                 raise UsageError("--fp32 turns bf16 and channels_last off: drop --bf16 / "
                                  "--channels-last or --fp32")
             given.update(bf16=False, channels_last=False)
+        if title == "train" and given.get("time_budget_min") and "max_steps" not in given:
+            given["max_steps"] = BUDGET_STEP_CAP  # the budget ends the run, not the steps
         if title == "data" and given.get("workers") == "auto":
             given["workers"] = None  # decided when the run starts (trainer.feed)
         cfg = cfg.replace(**{title: dataclasses.replace(getattr(cfg, title), **given)})

@@ -219,15 +219,19 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if is_main:
         tb = (f"TensorBoard: tensorboard --logdir {logger.tb_dir}" if logger.tb_dir
               else "TensorBoard not installed: metrics.csv only")
-        budget = f", time budget {t.time_budget_min:g} min" if t.time_budget_min else ""
-        print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}"
-              f"{budget}); {tb}", flush=True)
+        span = (f"from step {start_step}, time budget {t.time_budget_min:g} min, at most "
+                f"{t.max_steps} steps" if t.time_budget_min else
+                f"steps {start_step}..{t.max_steps}")
+        print(f"fit: {cfg.method} run in {run_dir} ({span}); {tb}", flush=True)
         for line in notes:  # --stabilize auto, --init (trainer.finetune.init_models)
             print(line, flush=True)
     autocast = (torch.autocast(device.type, dtype=torch.bfloat16) if t.bf16
                 else contextlib.nullcontext())
-    bar = _progress(t.max_steps, start_step, is_main)
-    lines = ProgressLines("fit", t.max_steps, "steps", initial=start_step,
+    # progress in steps, or in seconds of the time budget (its end is when the run ends)
+    budget_s = int(clock.budget_s)
+    total, done0 = (budget_s, int(clock.already_s)) if budget_s else (t.max_steps, start_step)
+    bar = _progress(total, done0, is_main)
+    lines = ProgressLines("fit", total, "s of budget" if budget_s else "steps", initial=done0,
                           interval=t.progress_every, enabled=None if is_main else False)
     status = ""  # the last logged loss and speed, for the progress lines
 
@@ -268,8 +272,13 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
             step += 1
             end = step == t.max_steps or _budget_spent(clock, world, device)
             seen += t.batch_size * world
-            bar.update(1)
-            lines.update(1, status)
+            if budget_s:
+                now_s = min(budget_s, int(clock.elapsed()))
+                bar.update(now_s - bar.n)
+                lines.update(extra=f"step {step}, {status}", done=now_s)
+            else:
+                bar.update(1)
+                lines.update(1, status)
             if "invalid_depth_px" in logs:
                 invalid += logs["invalid_depth_px"]  # stays on the device: no sync per step
 

@@ -1,0 +1,81 @@
+"""Named training recipes: ``fit --recipe NAME`` (docs/speedrun.md).
+
+A recipe is a named set of settings of a method's run config (sections ``optim``, ``model``,
+``train``, ``data`` and the method's ``options``), applied on top of the config's defaults and
+under the flags given with it: ``fit --recipe original --lr 1e-3`` is the original recipe at
+another learning rate. The name is recorded as ``recipe`` in ``RUN/config.json`` (and so in
+every checkpoint and study report); the values are recorded too, field by field, so a saved
+config never depends on what a recipe meant when it was read back.
+
+Recipes of every method:
+
+- ``original``: the published recipe, for faithful reproduction. Supervised (Pinard 2017, its
+  public ``train.py`` as ``bench/bench_vs_original.py`` replicates it): SGD, lr 0.01, momentum
+  0.9, dampening 0.9, weight decay 4e-4, constant LR, multi-scale L1 in metres, the He init
+  everywhere (``head_init_depth 0``), inputs ``(x - 0.5) / 0.2``. Unsupervised (Pinard 2018):
+  Adam lr 2e-4, betas (0.9, 0.999), constant, inputs ``(x - 0.5) / 0.5``, He init, the
+  paper's loss (alpha 0.075, lambda 3, Laplacian smoothness). SfMLearner (Zhou 2017): Adam lr
+  2e-4, betas (0.9, 0.999), constant.
+- ``v1``: this project's first own recipe, the config defaults (supervised: Adam 2e-4 constant,
+  L1 on log depth, prediction heads started at 10 m).
+
+:data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
+becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
+and d<1.25 together (docs/speedrun.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from .config import ConfigError, RunConfig
+
+_ORIGINAL_2017 = {
+    "optim": {"optimizer": "sgd", "lr": 0.01, "momentum": 0.9, "dampening": 0.9,
+              "nesterov": False, "weight_decay": 4e-4, "schedule": "constant",
+              "warmup_steps": 0, "grad_clip": 0.0, "ema_decay": 0.0},
+    "model": {"batch_norm": True, "input_std": 0.2, "head_init_depth": 0.0},
+    "options": {"loss": "l1", "loss_weights": (0.32, 0.08, 0.02, 0.01, 0.005)},
+}
+_ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_decay": 0.0,
+             "schedule": "constant", "warmup_steps": 0, "grad_clip": 0.0, "ema_decay": 0.0}
+
+#: ``{method: {recipe: {section: {field: value}}}}``; ``options`` = the method's options.
+RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
+    "supervised": {"original": _ORIGINAL_2017, "v1": {}},
+    "unsupervised": {
+        "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
+                     "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,
+                                 "smoothness": "laplacian"}},
+        "v1": {},
+    },
+    "sfmlearner": {"original": {"optim": _ADAM_2E4}, "v1": {}},
+}
+
+#: The recipe of a new ``fit`` run without ``--recipe``, per method.
+DEFAULT_RECIPES: dict[str, str] = {"supervised": "v1", "unsupervised": "v1", "sfmlearner": "v1"}
+
+
+def recipe_names(method: str) -> tuple[str, ...]:
+    """The recipes ``method`` has (empty for a method without any)."""
+    return tuple(RECIPES.get(method, {}))
+
+
+def default_recipe(method: str) -> str:
+    """What a new run of ``method`` uses without ``--recipe`` ("" for a method without any)."""
+    return DEFAULT_RECIPES.get(method, "")
+
+
+def apply_recipe(cfg: RunConfig, name: str) -> RunConfig:
+    """``cfg`` with recipe ``name`` of its method applied and recorded (ConfigError with one
+    line if the method has no such recipe)."""
+    recipes = RECIPES.get(cfg.method, {})
+    if name not in recipes:
+        have = ", ".join(recipes) or "none"
+        raise ConfigError(f"recipe {name!r}: method {cfg.method!r} has {have}")
+    sections = {}
+    for section, values in recipes[name].items():
+        current = getattr(cfg, section)
+        sections[section] = dataclasses.replace(current, **values)
+    return cfg.replace(recipe=name, **sections).validate()
