@@ -8,7 +8,14 @@ median GT depth (which even knows the scale). Goal: Abs Rel <= 0.6 x the constan
 checkpoint that the validation split picked (best.pt) on the test split, which nothing saw.
 
     .venv/bin/python bench/learning_check.py --out /tmp/lc [--scenes 800] [--steps 6000]
-        [--loss log_l1|l1]
+        [--loss log_l1|l1] [--budget-min 20] [--recipe NAME]
+
+``--budget-min MIN`` trains for that many minutes (``fit --time-budget``: the schedule is
+fitted to the budget, ``--steps`` no longer caps it unless given). ``--recipe NAME`` trains
+with a named recipe (trainer.recipes, docs/speedrun.md) instead of the check's own settings
+(lr, schedule, loss, head init, BatchNorm); the data, batch, seed, threads, precision and
+validation stay the check's. The report gives Abs Rel, RMSE and d<1.25 of best.pt and last.pt
+against the constant (Abs Rel alone rewards shrinking far depths).
 
 Writes ``OUT/learning_check.json`` and prints one summary line. Re-running reuses the dataset.
 """
@@ -35,6 +42,7 @@ from trainer.loop import fit  # noqa: E402
 from trainer.methods import run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedOptions  # noqa: E402
 from trainer.metrics import MetricAccumulator, scaled_metrics  # noqa: E402
+from trainer.recipes import apply_recipe, recipe_names  # noqa: E402
 
 
 def generate(out: Path, scenes: int, seed: int) -> Path:
@@ -64,7 +72,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--scenes", type=int, default=800)
-    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--steps", type=int, default=None,
+                   help="optimiser steps (default 6000; with --budget-min: no cap)")
+    p.add_argument("--budget-min", type=float, default=0.0,
+                   help="train for this many minutes (fit --time-budget); 0 = by --steps")
+    p.add_argument("--recipe", choices=recipe_names("supervised"),
+                   help="a named recipe instead of the check's own optimiser / loss settings")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--workers", type=int, default=1)
@@ -82,6 +95,8 @@ def main() -> int:
     p.add_argument("--loss", default="log_l1", choices=("l1", "log_l1"),
                    help="supervised loss (l1 = the 2017 recipe)")
     a = p.parse_args()
+    if a.steps is None:
+        a.steps = 10**9 if a.budget_min else 6000
     a.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     root = generate(a.out / "data", a.scenes, a.data_seed)
@@ -92,12 +107,17 @@ def main() -> int:
                           batch_norm=not a.no_batch_norm),
         optim=OptimConfig(lr=a.lr, schedule="cosine", warmup_steps=50),
         train=TrainConfig(max_steps=a.steps, batch_size=a.batch_size, seed=a.seed,
-                          val_every=a.val_every or max(1, a.steps // 10),
-                          ckpt_every=max(1, a.steps // 5),
+                          time_budget_min=a.budget_min,
+                          val_every=a.val_every or (250 if a.budget_min else
+                                                    max(1, a.steps // 10)),
+                          ckpt_every=250 if a.budget_min else max(1, a.steps // 5),
                           log_every=50, threads=a.threads, bf16=a.bf16,
                           channels_last=a.channels_last),
         options=SupervisedOptions(loss=a.loss),
     ).validate()
+    if a.recipe:  # the recipe's optimiser, model and loss; the check's data and train settings
+        recipe = apply_recipe(cfg, a.recipe)
+        cfg = recipe.replace(data=cfg.data, train=cfg.train)
     run = a.out / "run"
     t1 = time.time()
     fit(cfg, run, resume=(run / "last.pt").is_file())
@@ -108,25 +128,32 @@ def main() -> int:
     ratio = res["pose_scale"]["abs_rel"] / base["abs_rel"]
     report = {
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
+        "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
+        "steps_done": int(load_checkpoint(run / "last.pt", map_location="cpu")["step"]),
         "loss": a.loss, "batch_norm": not a.no_batch_norm,
         "head_init_depth": a.head_init_depth,
         "batch_size": a.batch_size, "lr": a.lr, "bf16": a.bf16,
         "channels_last": a.channels_last, "threads": a.threads,
         "generate_s": round(t_gen, 1), "train_s": round(t_train, 1),
-        "samples_per_s": round(a.steps * a.batch_size / max(t_train, 1e-9), 1),
+        "samples_per_s": round(int(load_checkpoint(run / "last.pt", map_location="cpu")["step"])
+                               * a.batch_size / max(t_train, 1e-9), 1),
         "split": "test", "test_pairs": res["pairs"],
         "best_step": int(load_checkpoint(run / "best.pt", map_location="cpu")["step"]),
         "depthnet_pose_scale": res["pose_scale"], "depthnet_gt_scale": res["gt_scale"],
         "last_pose_scale": last["pose_scale"],
         "constant_median": base, "abs_rel_ratio": ratio,
         "last_abs_rel_ratio": last["pose_scale"]["abs_rel"] / base["abs_rel"],
+        "ratios": {w: {m: r["pose_scale"][m] / base[m] for m in ("abs_rel", "rmse", "a1")}
+                   for w, r in (("best", res), ("last", last))},
         "goal": "ratio <= 0.6", "passed": ratio <= 0.6,
     }
     (a.out / "learning_check.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"test Abs Rel (pose scale) {res['pose_scale']['abs_rel']:.4f} (best.pt; last.pt "
           f"{last['pose_scale']['abs_rel']:.4f}) vs constant median "
           f"{base['abs_rel']:.4f}: ratio {ratio:.3f} ({'PASS' if ratio <= 0.6 else 'FAIL'}); "
-          f"MAE {res['pose_scale']['mae']:.2f} m vs {base['mae']:.2f} m; "
+          f"MAE {res['pose_scale']['mae']:.2f} m vs {base['mae']:.2f} m; RMSE "
+          f"{res['pose_scale']['rmse']:.2f} m vs {base['rmse']:.2f} m; d<1.25 "
+          f"{res['pose_scale']['a1']:.3f} vs {base['a1']:.3f}; "
           f"train {t_train:.0f} s, {report['samples_per_s']} samples/s")
     return 0 if ratio <= 0.6 else 1
 
