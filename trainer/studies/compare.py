@@ -267,7 +267,7 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
     w = evaluate_windows(m, ds, a.eval_batch_size, device, a.max_pairs, modes=(m.modes[0],),
                          frames=a.seq_length)
     res = {"checkpoint": str(ckpt), "sha256": ident["sha256"], "method": m.cfg.method,
-           "mode": m.modes[0], "pairs": w.pairs, **w.pose_errors_deg(),
+           "recipe": m.cfg.recipe, "mode": m.modes[0], "pairs": w.pairs, **w.pose_errors_deg(),
            **{s: w.result(m.modes[0], s) for s in SCALES}}
     cache.parent.mkdir(parents=True, exist_ok=True)
     write_json(cache, {"ident": ident, "result": res})
@@ -297,6 +297,7 @@ def run_compare(a: argparse.Namespace) -> dict[str, Any]:
             rows.append({"row": key, "method": r.label, "scale": tag, "supervision":
                          r.supervision, "in_paper_table": tag in r.scales,
                          "trained": key not in a.given, "checkpoint": e["checkpoint"],
+                         "recipe": e.get("recipe", ""),
                          "mode": e["mode"], "pairs": e["pairs"],
                          "posenet_rot_err_deg": e.get("rot_err_deg"), **e[scale],
                          "paper": PAPER.get((key, tag))})

@@ -98,6 +98,9 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
            f"- Training data: {_data_line(data.get('train'))}",
            f"- Test data: {_data_line(data.get('test'))}",
            f"- Given checkpoints: {s['given'] or 'none'}; device {s['device']}.",
+           "- Training recipes (trainer.recipes; '' = none named): " + (", ".join(
+               sorted({f"{r['row']}: {r.get('recipe') or '(none)'}" for r in rows})) or "none")
+           + ".",
            "- Scales: P = DepthNet output × true displacement / 0.3 m; for Zhou et al., "
            "output × true displacement / PoseNet's displacement. GT = per-image median ratio.",
            "", "## Table (paper's layout: ours, then the paper's numbers)", "", head,

@@ -169,7 +169,8 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
             "|---|---|---|---|---|"]
     for c in s["checkpoints"]:
         tl = "" if c["train_level"] is None else f"{c['train_level']:g} rad/s"
-        out.append(f"| {c['label']} | {c['method']} | {c['pair_gap']} | "
+        recipe = f" (recipe {c['recipe']})" if c.get("recipe") else ""
+        out.append(f"| {c['label']} | {c['method']}{recipe} | {c['pair_gap']} | "
                    f"{c['sha256'][:12]} | {tl} |")
     if s.get("train"):
         t = s["train"]
