@@ -165,3 +165,16 @@ def test_time_budget_stops_cleanly_with_ema_and_resumes(fake_root, tmp_path, cap
     assert main(["fit", "--out", str(run), "--resume"]) == 0
     assert load_checkpoint(run / "last.pt")["step"] == steps
     assert math.isfinite(load_checkpoint(run / "best.pt")["best"])
+
+
+def test_ema_run_resumes_exactly(fake_root, tmp_path):
+    common = ["--data", str(fake_root), "--val-every", "100", "--ema-decay", "0.9", *FAST]
+    assert main(["fit", "--out", str(tmp_path / "a"), "--max-steps", "4", *common]) == 0
+    assert main(["fit", "--out", str(tmp_path / "b"), "--max-steps", "2", *common]) == 0
+    assert main(["fit", "--out", str(tmp_path / "b"), "--resume", "--max-steps", "4"]) == 0
+    a, b = (load_checkpoint(tmp_path / r / "last.pt") for r in "ab")
+    w = "conv1.0.weight"
+    for sa, sb in ((a["models"], b["models"]),  # the EMA weights
+                   (a["extra"]["raw_models"], b["extra"]["raw_models"])):  # the trained ones
+        torch.testing.assert_close(sb["depthnet"][w], sa["depthnet"][w], rtol=1e-5, atol=1e-6)
+    assert not torch.equal(a["models"]["depthnet"][w], a["extra"]["raw_models"]["depthnet"][w])
