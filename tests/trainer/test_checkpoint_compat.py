@@ -33,8 +33,12 @@ LAYOUT = json.loads((Path(__file__).parent / "assets" / "checkpoint_layout_v1.js
 # every one is "off"), and values whose JSON form changed (issue 16: the supervised `stabilize`
 # boolean became auto|on|off; false = "off", true = "on"). Nothing else may differ.
 ADDED_SINCE_V1 = {
-    "optim": {"depthnet_lr_scale": 1.0, "warmup_posenet": 0},
+    "optim": {"depthnet_lr_scale": 1.0, "warmup_posenet": 0,
+              # issue 23: SGD options, weight EMA (off), a time budget (none), no named recipe
+              "dampening": 0.0, "nesterov": False, "ema_decay": 0.0},
+    "train": {"time_budget_min": 0.0},
     "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0}},
+    "top": {"recipe": ""},
 }
 UPGRADED_SINCE_V1 = {"supervised": {"stabilize": {False: "off", True: "on"}}}
 
@@ -43,6 +47,8 @@ def _as_loaded_now(config: dict, method: str) -> dict:
     """A v1 config as the current code loads it back (see ADDED_SINCE_V1)."""
     cfg = copy.deepcopy(config)
     cfg["optim"].update(ADDED_SINCE_V1["optim"])
+    cfg["train"].update(ADDED_SINCE_V1["train"])
+    cfg.update(ADDED_SINCE_V1["top"])
     if isinstance(cfg.get("options"), dict):
         cfg["options"].update(ADDED_SINCE_V1["options"].get(method, {}))
         for key, values in UPGRADED_SINCE_V1.get(method, {}).items():
