@@ -18,6 +18,9 @@ Recipes of every method:
   2e-4, betas (0.9, 0.999), constant.
 - ``v1``: this project's first own recipe, the config defaults (supervised: Adam 2e-4 constant,
   L1 on log depth, prediction heads started at 10 m).
+- ``sr1`` (supervised): ``v1`` with peak LR 1e-3, 50 warm-up steps and a cosine decay fitted
+  to the run's steps or time budget. In the 600-step proxy screen (docs/speedrun.md) it beat
+  ``v1`` on Abs Rel, RMSE and d<1.25 together, so it is the supervised default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
 becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
@@ -43,7 +46,8 @@ _ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_dec
 
 #: ``{method: {recipe: {section: {field: value}}}}``; ``options`` = the method's options.
 RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
-    "supervised": {"original": _ORIGINAL_2017, "v1": {}},
+    "supervised": {"original": _ORIGINAL_2017, "v1": {},
+                   "sr1": {"optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 50}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
                      "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,
@@ -54,7 +58,7 @@ RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 }
 
 #: The recipe of a new ``fit`` run without ``--recipe``, per method.
-DEFAULT_RECIPES: dict[str, str] = {"supervised": "v1", "unsupervised": "v1", "sfmlearner": "v1"}
+DEFAULT_RECIPES: dict[str, str] = {"supervised": "sr1", "unsupervised": "v1", "sfmlearner": "v1"}
 
 
 def recipe_names(method: str) -> tuple[str, ...]:
