@@ -144,7 +144,7 @@ def test_time_budget_stops_cleanly_with_ema_and_resumes(fake_root, tmp_path, cap
     # budget alone ends the run
     argv = ["fit", "--data", str(fake_root), "--out", str(run), "--time-budget", "0.01",
             "--val-every", "100000", "--ckpt-every", "100000",
-            "--ema-decay", "0.9", "--schedule", "cosine", *FAST]
+            "--ema-decay", "0.9", "--schedule", "cosine", "--warmup-steps", "0", *FAST]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "time budget 0.01 min" in out and "val step" in out and "rmse_log" in out
