@@ -18,10 +18,10 @@ Recipes of every method:
   2e-4, betas (0.9, 0.999), constant.
 - ``v1``: this project's first own recipe, the config defaults (supervised: Adam 2e-4 constant,
   L1 on log depth, prediction heads started at 10 m).
-- ``sr1`` (supervised): ``v1`` with peak LR 1e-3, 50 warm-up steps, a cosine decay fitted to
-  the run's steps or time budget, and the ``log_l1_si`` loss (log L1 plus a scale-invariant
-  term). The best row of the 600-step, one-seed proxy screen (docs/speedrun.md), and better
-  than ``v1`` there on Abs Rel, RMSE and d<1.25 together, so it is the supervised default.
+- ``sr1`` (supervised): ``v1`` with peak LR 2e-3, 50 warm-up steps and a cosine decay fitted
+  to the run's steps or time budget. The best row of the 600-step, one-seed proxy screen
+  (docs/speedrun.md), and better than ``v1`` there on Abs Rel, RMSE and d<1.25 together, so
+  it is the supervised default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
 becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
@@ -48,8 +48,7 @@ _ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_dec
 #: ``{method: {recipe: {section: {field: value}}}}``; ``options`` = the method's options.
 RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "supervised": {"original": _ORIGINAL_2017, "v1": {},
-                   "sr1": {"optim": {"lr": 1e-3, "schedule": "cosine", "warmup_steps": 50},
-                           "options": {"loss": "log_l1_si"}}},
+                   "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
                      "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,
