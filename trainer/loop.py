@@ -188,8 +188,10 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         start_step, best = int(state["step"]), float(state["best"])
-        if extra.get("best_metric", method.best_metric) != method.best_metric:
-            best = float("inf")  # best.pt was picked on another metric: the next val replaces it
+        # best.pt was picked on another metric (runs saved before the metric was recorded
+        # picked on Abs Rel): the next validation replaces it
+        if extra.get("best_metric", "abs_rel") != method.best_metric:
+            best = float("inf")
     if world > 1:
         models = {n: _ddp(m, device) for n, m in models.items()}
 
