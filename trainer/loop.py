@@ -45,6 +45,7 @@ from .data.pairs import batch_to, eval_loader
 from .data.restarting import RestartingLoader
 from .data.streaming import is_stream, make_train_loader, train_datasets
 from .device import resolve_device
+from .ema import WeightEMA
 from .errors import ConfigError, NonFiniteError
 from .feed import resolve_workers
 from .finetune import apply_phase, init_models, param_groups
@@ -52,6 +53,7 @@ from .logging_utils import RunLogger, write_curves
 from .methods import get_method
 from .precision import apply_fast_path_guard, describe, resolve_fast_path
 from .run_paths import write_run_config
+from .schedule import BudgetClock, lr_factor
 from .step import FiniteGuard, train_step
 
 # ----------------------------------------------------------------------------- setup helpers
@@ -70,30 +72,20 @@ def init_distributed(device_name: str) -> tuple[int, int, int]:
 
 
 def build_optimizer(params, cfg, device: torch.device) -> torch.optim.Optimizer:
-    """Adam (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD.
-    ``params``: parameters, or param groups (:func:`trainer.finetune.param_groups`)."""
+    """Adam or AdamW (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD
+    (momentum, dampening, Nesterov). ``params``: parameters, or param groups
+    (:func:`trainer.finetune.param_groups`)."""
     params = [p for p in params if isinstance(p, dict) or p.requires_grad]
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
+                               dampening=cfg.dampening, nesterov=cfg.nesterov,
                                weight_decay=cfg.weight_decay)
+    kind = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
     kw = dict(lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
     try:
-        return torch.optim.Adam(params, fused=True, **kw)
+        return kind(params, fused=True, **kw)
     except (RuntimeError, TypeError, ValueError):
-        return torch.optim.Adam(params, **kw)
-
-
-def lr_factor(step: int, cfg, max_steps: int) -> float:
-    """Multiplier of the peak LR at ``step``: linear warm-up, then constant / cosine / step."""
-    if cfg.warmup_steps and step < cfg.warmup_steps:
-        return (step + 1) / cfg.warmup_steps
-    s = step - cfg.warmup_steps
-    if cfg.schedule == "cosine":
-        span = max(1, max_steps - cfg.warmup_steps)
-        return 0.5 * (1.0 + math.cos(math.pi * min(s, span) / span))
-    if cfg.schedule == "step":
-        return cfg.gamma ** (s // cfg.step_size)
-    return 1.0
+        return kind(params, **kw)
 
 
 def _progress(total: int, initial: int, enabled: bool):
@@ -151,6 +143,10 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     ``config.json``, ``last.pt`` (every ``ckpt_every`` steps and at the end), ``best.pt``
     (lowest validation ``method.best_metric``), ``metrics.csv``, ``tb/`` (scalars, images, the
     config as text, hparams with the last validation results) and, at the end, ``curves.png``.
+    With ``train.time_budget_min`` the run also stops (validating and writing both checkpoints
+    as at its last step) once it has trained that long, across resumes; the LR schedule is
+    fitted to whichever limit ends it (:mod:`trainer.schedule`). With ``optim.ema_decay``,
+    validation and the checkpoints' ``models`` are the EMA weights (:mod:`trainer.ema`).
     Progress: a tqdm bar on a terminal, plain lines on stdout when it is not one (every
     ``train.progress_every`` seconds). With ``resume``,
     continues from ``run_dir/last.pt`` (models, optimiser, schedule, data stream position).
@@ -192,18 +188,25 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if line := apply_fast_path_guard(models, t, device):
         precision.append(f"fit: {line}")
     optimizer = build_optimizer(param_groups(models, cfg.optim), cfg.optim, device)
+    clock = BudgetClock(t.time_budget_min * 60.0)  # --time-budget: the schedule fits it
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps))
+        optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps, clock.fraction()))
+    ema = WeightEMA(models, cfg.optim.ema_decay) if cfg.optim.ema_decay > 0 else None
     start_step, best = 0, float("inf")
     if resume and (run_dir / "last.pt").is_file():
         state = load_checkpoint(run_dir / "last.pt", map_location=device)
-        load_models(state, models)
+        extra = _load_trained_weights(state, models, ema)
+        clock.already_s = float(extra.get("train_seconds", 0.0))
         if state.get("optimizer") is None:
             raise CheckpointError(f"{run_dir / 'last.pt'} holds weights only (no optimiser "
                                   "state): it cannot be resumed; start a run with --init")
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         start_step, best = int(state["step"]), float(state["best"])
+        # best.pt was picked on another metric (runs saved before the metric was recorded
+        # picked on Abs Rel): the next validation replaces it
+        if extra.get("best_metric", "abs_rel") != method.best_metric:
+            best = float("inf")
     if world > 1:
         models = {n: _ddp(m, device) for n, m in models.items()}
 
@@ -233,21 +236,30 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     if is_main:
         tb = (f"TensorBoard: tensorboard --logdir {logger.tb_dir}" if logger.tb_dir
               else "TensorBoard not installed: metrics.csv only")
-        print(f"fit: {cfg.method} run in {run_dir} (steps {start_step}..{t.max_steps}); {tb}",
-              flush=True)
+        span = (f"from step {start_step}, time budget {t.time_budget_min:g} min, at most "
+                f"{t.max_steps} steps" if t.time_budget_min else
+                f"steps {start_step}..{t.max_steps}")
+        print(f"fit: {cfg.method} run in {run_dir} ({span}); {tb}", flush=True)
         for line in precision + notes:  # --stabilize auto, --init (finetune.init_models)
             print(line, flush=True)
-    bar = _progress(t.max_steps, start_step, is_main)
-    lines = ProgressLines("fit", t.max_steps, "steps", initial=start_step,
+    # progress in steps, or in seconds of the time budget (its end is when the run ends)
+    budget_s = int(clock.budget_s)
+    total, done0 = (budget_s, int(clock.already_s)) if budget_s else (t.max_steps, start_step)
+    bar = _progress(total, done0, is_main)
+    lines = ProgressLines("fit", total, "s of budget" if budget_s else "steps", initial=done0,
                           interval=t.progress_every, enabled=None if is_main else False)
     status = ""  # the last logged loss and speed, for the progress lines
 
     def checkpoint(path: Path, step: int, weights_only: bool = False) -> None:
         """last.pt: everything --resume needs; best.pt (weights_only): no optimiser state,
-        a third of the size, all that eval, infer and --init read."""
-        save_checkpoint(path, cfg=cfg, models=models, step=step, best=best,
-                        optimizer=None if weights_only else optimizer,
-                        scheduler=None if weights_only else scheduler)
+        a third of the size, all that eval, infer and --init read. With EMA, ``models`` are
+        the averaged weights and last.pt also holds the trained ones (trainer.ema)."""
+        extra = {"train_seconds": clock.elapsed(), "best_metric": method.best_metric}
+        if ema is not None and not weights_only:
+            extra["raw_models"] = {n: unwrap(m).state_dict() for n, m in models.items()}
+        save_checkpoint(path, cfg=cfg, models=ema.models if ema else models, step=step,
+                        best=best, optimizer=None if weights_only else optimizer,
+                        scheduler=None if weights_only else scheduler, extra=extra)
 
     results: dict[str, float] = {}
     step = start_step
@@ -256,21 +268,31 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     _sigterm_as_interrupt()
     tick, seen = time.perf_counter(), 0
     invalid, warned = torch.zeros((), dtype=torch.int64, device=device), False
+    clock.start()
+    end = _budget_spent(clock, world, device)  # a resumed run whose budget is already spent
     try:
         set_train_mode(models, cfg)
-        while step < t.max_steps:
+        while step < t.max_steps and not end:
             apply_phase(models, step, cfg, set_train_mode)  # --warmup-posenet: DepthNet frozen
             batch = batch_to(next(loader), device)
             loss, logs = train_step(method, models, batch, cfg, optimizer, device, step, guard)
+            if ema is not None:
+                ema.update(models, step + 1)
             scheduler.step()
             step += 1
+            end = step == t.max_steps or _budget_spent(clock, world, device)
             seen += t.batch_size * world
-            bar.update(1)
-            lines.update(1, status)
+            if budget_s:
+                now_s = min(budget_s, int(clock.elapsed()))
+                bar.update(now_s - bar.n)
+                lines.update(extra=f"step {step}, {status}", done=now_s)
+            else:
+                bar.update(1)
+                lines.update(1, status)
             if "invalid_depth_px" in logs:
                 invalid += logs["invalid_depth_px"]  # stays on the device: no sync per step
 
-            if step % t.log_every == 0 or step == t.max_steps:
+            if step % t.log_every == 0 or end:
                 loss_value = float(loss.detach())
                 if not math.isfinite(loss_value):
                     raise NonFiniteError(f"step {step}: the loss is {loss_value}")
@@ -288,17 +310,19 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
                           f"{step} steps were NaN/inf: left out of the loss (said once; "
                           "stillbox-gen verify lists the files)", file=sys.stderr)
 
-            if is_main and (step % t.val_every == 0 or step == t.max_steps):
-                imgs = t.image_every > 0 and (step % t.image_every == 0 or step == t.max_steps)
-                results, images = validate(method, models, val_loader, cfg, device, imgs)
+            if is_main and (step % t.val_every == 0 or end):
+                imgs = t.image_every > 0 and (step % t.image_every == 0 or end)
+                results, images = validate(method, ema.models if ema else models, val_loader,
+                                           cfg, device, imgs)
                 logger.scalars(step, {f"val/{k}": v for k, v in results.items()})
+                print(validation_line(step, results, method.best_metric), flush=True)
                 logger.images(step, {f"val/{k}": v for k, v in images.items()})
                 score = results.get(method.best_metric, float("nan"))
                 if math.isfinite(score) and score < best:
                     best = score
                     checkpoint(run_dir / "best.pt", step, weights_only=True)
                     saved["best.pt"] = step
-            if is_main and (step % t.ckpt_every == 0 or step == t.max_steps):
+            if is_main and (step % t.ckpt_every == 0 or end):
                 checkpoint(run_dir / "last.pt", step)
                 saved["last.pt"] = step
         if world > 1:
@@ -329,6 +353,42 @@ def _non_finite_line(e: NonFiniteError, run_dir: Path, saved: dict, cfg: RunConf
     fast = "--fp32, " if cfg.train.bf16 else ""
     return (f"fit stopped at {e} ({run_dir}: {kept}); try {fast}a lower --lr (this run: "
             f"{cfg.optim.lr:g}) or --grad-clip")
+
+
+def _load_trained_weights(state: dict, models: dict[str, nn.Module],
+                          ema: WeightEMA | None) -> dict:
+    """A resumed run's weights: the trained ones (``extra["raw_models"]`` when the run kept an
+    EMA, else ``models``) into ``models``; the EMA from the checkpoint's ``models`` (or from
+    the trained weights when the run had none). Returns the checkpoint's ``extra``."""
+    extra = state.get("extra") or {}
+    raw = extra.get("raw_models")
+    load_models({"models": raw} if raw else state, models)
+    if ema is not None:
+        ema.load_state_dicts(state["models"] if raw else
+                             {n: unwrap(m).state_dict() for n, m in models.items()})
+    return extra
+
+
+def _budget_spent(clock: BudgetClock, world: int, device: torch.device) -> bool:
+    """Whether the time budget is used up; under DDP rank 0's clock decides for every rank
+    (ranks that disagreed would wait for each other forever)."""
+    if clock.budget_s <= 0:
+        return False
+    spent = clock.spent()
+    if world > 1:
+        flag = torch.tensor([float(spent)], device=device)
+        dist.broadcast(flag, 0)
+        spent = bool(flag.item())
+    return spent
+
+
+def validation_line(step: int, results: dict[str, float], best_metric: str) -> str:
+    """One stdout line per validation: the depth metrics that must be read together (Abs Rel
+    rewards shrinking far depths; RMSE and d<1.25 do not), then the rest."""
+    first = [k for k in ("abs_rel", "rmse", "a1", "rmse_log") if k in results]
+    rest = sorted(k for k in results if k not in first)
+    vals = ", ".join(f"{k} {results[k]:.4g}" for k in first + rest)
+    return f"val step {step}: {vals} (best.pt: lowest {best_metric})"
 
 
 def _sigterm_as_interrupt() -> None:
