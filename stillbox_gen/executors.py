@@ -250,8 +250,16 @@ def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
                         item = queue.popleft()
                     else:
                         break
+                    try:
+                        fut = pool.submit(run_shard_task, job, item[0], item[1])
+                    except BrokenProcessPool:  # a worker died since the last wait()
+                        # the shard never started: back to the front of its line; the shards
+                        # in flight resolve in wait() below (results, or the death, charged)
+                        (suspects if alone else queue).appendleft(item)
+                        broken = not running  # nothing in flight: rebuild the pool now
+                        break
                     attempts[item[0]] += 1
-                    running[pool.submit(run_shard_task, job, item[0], item[1])] = item
+                    running[fut] = item
                     if alone:
                         break
                 if not running:

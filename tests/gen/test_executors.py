@@ -195,3 +195,54 @@ def test_egl_device_mapping(monkeypatch):
     assert executors.egl_device_for_gpu("2") == 2
     monkeypatch.setenv("STILLBOX_EGL_DEVICES", "1,2,3")
     assert executors.egl_device_for_gpu(0) == 1 and executors.egl_device_for_gpu(2) == 3
+
+
+def test_a_pool_broken_at_submit_is_rebuilt_not_a_crash(monkeypatch):
+    """A worker can die between ``wait()`` and the next ``submit``: the pool then refuses the
+    submit with BrokenProcessPool. That shard never started (no attempt charged): it goes back
+    to the front of the queue, the pool is rebuilt, and every shard is done exactly once."""
+    import concurrent.futures as cf
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    pools = []
+
+    class PoolThatBreaksOnItsThirdSubmit:
+        def __init__(self, max_workers, mp_context=None, initializer=None, initargs=()):
+            self.index, self.submits = len(pools), 0
+            pools.append(self)
+
+        def submit(self, fn, *args):
+            self.submits += 1
+            if self.index == 0 and self.submits == 3:
+                raise BrokenProcessPool("A child process terminated abruptly")
+            fut = Future()
+            fut.set_result(fn(*args))
+            return fut
+
+        def shutdown(self, wait=True, cancel_futures=False):
+            pass
+
+    class Sink:
+        aborted = None
+
+        def __init__(self):
+            self.done, self.failed, self.retried = [], [], []
+
+        def shard_done(self, report):
+            self.done.append(report.shard)
+
+        def shard_failed(self, shard, why, disk_full=False):
+            self.failed.append((shard, why))
+
+        def shard_retried(self, shard, why):
+            self.retried.append(shard)
+
+    monkeypatch.setattr(cf, "ProcessPoolExecutor", PoolThatBreaksOnItsThirdSubmit)
+    monkeypatch.setattr(executors, "run_shard_task",
+                        lambda job, shard, scenes: executors.TaskReport(shard=shard))
+    sink = Sink()
+    executors.run_pool(None, [(s, [s]) for s in range(5)], sink, workers=2)
+    assert sorted(sink.done) == [0, 1, 2, 3, 4] and len(sink.done) == 5
+    assert sink.failed == [] and sink.retried == []
+    assert len(pools) == 2  # the broken pool was replaced once
