@@ -92,7 +92,8 @@ def test_random_worker_kills_never_change_the_bytes(tmp_path, undisturbed, seed)
         if not workers:
             time.sleep(0.05)
             continue
-        time.sleep(float(rng.uniform(0.0, 1.5)))  # a random moment of that worker's life
+        # a random moment of that worker's life (short: on a quiet machine the run lasts ~2 s)
+        time.sleep(float(rng.uniform(0.0, 0.3)))
         alive = [w for w in workers if Path(f"/proc/{w}").exists()]
         if alive and proc.poll() is None:
             try:
