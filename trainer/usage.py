@@ -8,7 +8,7 @@ COMMAND_HELP = {
     "fit": "train DepthNet (supervised, 2017) or the unsupervised method (2018)",
     "eval": "depth metrics of a checkpoint under pose scale and GT scale",
     "infer": "metric depth maps for a folder of frames",
-    "study": "rotation-speed and transfer studies (docs/studies.md, docs/transfer.md)",
+    "study": "controlled studies: rotation, compare, transfer (docs/studies.md)",
     "export-weights": "copy a checkpoint without its optimiser state (for sharing)",
 }
 
