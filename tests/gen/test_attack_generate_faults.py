@@ -6,29 +6,19 @@ was left behind), ``preview`` writing into a resolution root.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from fixtures import make_bed, one_line, run
 from PIL import Image
+from test_attack_generate import NO_RAY, REPO, generate  # the attack suite's small run
 
 from stillbox_gen.cli import main as gen
-
-REPO = Path(__file__).resolve().parents[2]
-NO_RAY = importlib.util.find_spec("ray") is None
-SMALL = ["--renderer", "fake", "--quiet", "--scenes", "2", "--frames", "2",
-         "--set", "output.split_fractions=1,0,0"]
-
-
-def generate(out: Path, *extra) -> list:
-    return ["generate", "--out", out, *SMALL, *extra]
 
 
 @pytest.mark.parametrize("args,needle", [
