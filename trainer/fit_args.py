@@ -36,7 +36,7 @@ from .data.pairs import load_sequences
 from .data.sequences import is_footage_folder
 from .data.streaming import resolve_data_arg
 from .methods import DEFAULT_METHOD, METHODS, config_from_dict, options_class, run_config
-from .recipes import apply_recipe, default_recipe, recipe_names
+from .recipes import RECIPES, apply_recipe, default_recipe, recipe_names
 from .resources import check_resources, check_writable
 from .run_paths import resolve_saved
 
@@ -59,9 +59,14 @@ def fit_parser(method: str) -> argparse.ArgumentParser:
                    "fit --config A/config.json --out B repeats run A")
     names = recipe_names(method)
     if names:
+        # the flags' own defaults below are the config's; say what the default recipe changes
+        sets = ", ".join(f"--{k.replace('_', '-')} {v}" for section in
+                         RECIPES[method].get(default_recipe(method), {}).values()
+                         for k, v in section.items())
         p.add_argument("--recipe", choices=names,
                        help=f"named training recipe applied under the flags given (default "
-                       f"{default_recipe(method)}; original = the published recipe, "
+                       f"{default_recipe(method)}{': ' + sets if sets else ''}, over the "
+                       "defaults shown below; original = the published recipe, "
                        "docs/speedrun.md)")
     p.add_argument("--init", help="checkpoint whose weights initialise the models "
                    "(progressive resolution: fine-tune a 64 px run at 128 px)")
