@@ -118,14 +118,17 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class OptimConfig:
-    optimizer: str = option("adam", "optimiser (adamw: Adam with decoupled weight decay)",
-                            ("adam", "adamw", "sgd"))
+    optimizer: str = option("adam", "optimiser (adamw: Adam with decoupled weight decay; "
+                            "lion; muon: Muon on conv weights, AdamW on the rest; "
+                            "trainer.optimizers)", ("adam", "adamw", "sgd", "lion", "muon"))
     lr: float = option(2e-4, "peak learning rate")
-    momentum: float = option(0.9, "SGD momentum")
+    momentum: float = option(0.9, "SGD and Muon momentum")
     dampening: float = option(0.0, "SGD dampening (the 2017 DepthNet code: 0.9)")
     nesterov: bool = option(False, "SGD with Nesterov momentum (needs dampening 0)")
-    betas: tuple[float, float] = option((0.9, 0.999), "Adam betas")
-    weight_decay: float = option(0.0, "weight decay (L2 for adam / sgd, decoupled for adamw)")
+    betas: tuple[float, float] = option((0.9, 0.999), "Adam / AdamW betas (Lion: its two "
+                                                   "betas, e.g. 0.9 0.99; Muon: its AdamW part's)")
+    weight_decay: float = option(0.0, "weight decay (L2 for adam / sgd, decoupled for "
+                                       "adamw, lion, muon)")
     schedule: str = option("constant", "LR schedule after warm-up, fitted to --max-steps or "
                            "--time-budget (trainer.schedule)", SCHEDULES)
     warmup_steps: int = option(0, "linear LR warm-up steps")

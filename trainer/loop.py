@@ -51,6 +51,7 @@ from .feed import resolve_workers
 from .finetune import apply_phase, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
+from .optimizers import build_optimizer
 from .precision import apply_fast_path_guard, describe, resolve_fast_path
 from .run_paths import write_run_config
 from .schedule import BudgetClock, lr_factor
@@ -69,23 +70,6 @@ def init_distributed(device_name: str) -> tuple[int, int, int]:
     if not dist.is_initialized():
         dist.init_process_group("nccl" if use_cuda else "gloo")
     return rank, world, local
-
-
-def build_optimizer(params, cfg, device: torch.device) -> torch.optim.Optimizer:
-    """Adam or AdamW (fused where this torch supports it: 1.6x faster on CPU at 64 px) or SGD
-    (momentum, dampening, Nesterov). ``params``: parameters, or param groups
-    (:func:`trainer.finetune.param_groups`)."""
-    params = [p for p in params if isinstance(p, dict) or p.requires_grad]
-    if cfg.optimizer == "sgd":
-        return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
-                               dampening=cfg.dampening, nesterov=cfg.nesterov,
-                               weight_decay=cfg.weight_decay)
-    kind = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
-    kw = dict(lr=cfg.lr, betas=tuple(cfg.betas), weight_decay=cfg.weight_decay)
-    try:
-        return kind(params, fused=True, **kw)
-    except (RuntimeError, TypeError, ValueError):
-        return kind(params, **kw)
 
 
 def _progress(total: int, initial: int, enabled: bool):
