@@ -5,7 +5,8 @@ on the learning check's test scenes against the per-image GT-median constant (do
         --name lr1e-3_cos --steps 600 -- --lr 1e-3 --schedule cosine --warmup-steps 100
 
 Everything after ``--`` is passed to ``stillbox-train fit`` on top of the screen's fixed flags
-(batch 32, one torch thread, one loader worker, fp32, seed 0, one validation at the end,
+(batch 32, one torch thread, one loader worker, fp32 unless the row gives ``--bf16`` /
+``--channels-last``, seed 0, one validation at the end,
 ``--val-max-pairs 256``): a row is a recipe change, nothing else. Steps, not seconds, are the
 budget, so rows stay comparable on a shared machine whose load changes under them; the step
 *cost* of each row is measured apart (``bench/speedrun_cost.py``, interleaved).
@@ -41,6 +42,7 @@ from trainer.eval.evaluate import evaluate  # noqa: E402
 METRICS = ("abs_rel", "rmse", "a1", "rmse_log", "mae")
 FIXED = ["--batch-size", "32", "--threads", "1", "--workers", "1", "--fp32", "--seed", "0",
          "--val-max-pairs", "256", "--log-every", "50", "--image-every", "0"]
+PRECISION_FLAGS = {"--bf16", "--channels-last"}
 
 
 def constant(out: Path, data: Path) -> dict:
@@ -61,8 +63,10 @@ def run_row(a, extra: list[str]) -> dict:
     if (run / "last.pt").exists():
         raise SystemExit(f"{run} already holds a run: choose another --name")
     steps = flag(extra, "--max-steps", str(a.steps))
+    # a precision row (--bf16 / --channels-last) replaces the screen's fixed --fp32
+    fixed = [f for f in FIXED if f != "--fp32" or not PRECISION_FLAGS.intersection(extra)]
     cmd = [sys.executable, "-m", "trainer", "fit", "--data", str(a.data), "--out", str(run),
-           *FIXED, "--max-steps", steps, "--val-every", steps, "--ckpt-every", steps, *extra]
+           *fixed, "--max-steps", steps, "--val-every", steps, "--ckpt-every", steps, *extra]
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1",
            "OMP_NUM_THREADS": "1"}
     t0 = time.time()
