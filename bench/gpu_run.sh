@@ -25,12 +25,13 @@
 #   3. a training step: bench/bench_train.py (fp32 vs bf16 + channels_last, supervised) and
 #      bench/bench_precision.py (fp32 vs the fast path for every method: the figures behind
 #      trainer/precision.py's policy table for CUDA)
-#   4. time to the published error: `fit --data stream:stillbox:resolution=64` (DepthNet,
-#      scenes rendered on the fly, never written), in chunks of FIT_CHUNK steps; after each
-#      chunk last.pt is scored on HELD held-out scenes (another seed: never streamed) with
-#      `stillbox-train eval`; stops at pose-scale MAE <= 4.65 m (DepthNet's published mean error
-#      at 64 px) or after FIT_BUDGET_S seconds. The time is wall clock from the first `fit`
-#      (cold: worker start-up and the validation scenes included).
+#   4. time to the published error: one `fit --data stream:stillbox:resolution=64` (DepthNet,
+#      the default recipe, scenes rendered on the fly, never written) with `--time-budget`
+#      FIT_BUDGET_S, validating every FIT_CHUNK steps; the table gives each validation's
+#      pose-scale MAE, Abs Rel, RMSE and d<1.25 and the wall time since fit started (cold:
+#      worker start-up and the validation scenes included), and when the MAE first reached
+#      4.65 m (DepthNet's published mean error at 64 px); best.pt and last.pt are then scored
+#      on HELD held-out scenes (another seed: never streamed) with `stillbox-train eval`.
 # Never run by the tests. Environment overrides: PY, WHEELS (default bench/wheels),
 # FIT_BUDGET_S, FIT_CHUNK, FIT_WORKERS, FIT_BATCH, TARGET_MAE.
 set -euo pipefail
@@ -136,7 +137,7 @@ phase "## 3b. fp32 vs the fast path per method (bench_precision, device $DEVICE)
 run "$PY" bench/bench_precision.py --device "$DEVICE" --json "$OUT/bench_precision.json" \
   "${PREC_ARGS[@]}"
 
-phase "## 4. streaming into fit until pose-scale MAE <= $TARGET_MAE m on $HELD held-out scenes"
+phase "## 4. one budgeted fit (default recipe) streaming stillbox scenes, to pose-scale MAE <= $TARGET_MAE m"
 HELD_DIR="$OUT/heldout"
 if [[ ! -f "$HELD_DIR/dataset.json" ]]; then
   # another seed: none of these scenes is ever streamed; all in the "train" list of this set
@@ -146,27 +147,36 @@ fi
 RUN_DIR="$OUT/fit"
 rm -rf "$RUN_DIR"
 SPEC="stream:stillbox:resolution=64,val_scenes=$VAL_SCENES"
-T0=$(date +%s)
-steps=0
-reached=no
-say "| steps | wall s since the first fit | held-out MAE (m, pose scale) | Abs Rel |"
-say "|---:|---:|---:|---:|"
-while :; do
-  steps=$((steps + FIT_CHUNK))
-  resume=(); [[ -f "$RUN_DIR/last.pt" ]] && resume=(--resume)
-  "$PY" -m trainer fit --data "$SPEC" --out "$RUN_DIR" "${resume[@]}" --max-steps "$steps" \
-    --batch-size "$FIT_BATCH" --workers "$FIT_WORKERS" --device "$DEVICE" \
-    --val-every "$FIT_CHUNK" --ckpt-every "$FIT_CHUNK" --image-every 0 \
-    --progress-every 30 >> "$LOG" 2>&1
-  "$PY" -m trainer eval --checkpoint "$RUN_DIR/last.pt" --data "$HELD_DIR/64" --split train \
-    --device "$DEVICE" --json "$OUT/eval_$steps.json" >> "$LOG" 2>&1
-  read -r mae absrel < <("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
-print('%.3f %.3f' % (r['mae'], r['abs_rel']))" "$OUT/eval_$steps.json")
-  elapsed=$(( $(date +%s) - T0 ))
-  say "| $steps | $elapsed | $mae | $absrel |"
-  if "$PY" -c "import sys; sys.exit(0 if float(sys.argv[1]) <= float(sys.argv[2]) else 1)" \
-      "$mae" "$TARGET_MAE"; then reached=yes; break; fi
-  if (( elapsed >= FIT_BUDGET_S )); then break; fi
+# One run whose LR schedule (the default recipe's warm-up + cosine) is fitted to the wall-clock
+# budget: resuming in chunks of --max-steps would restart the cosine at every chunk. The time
+# to the target is read from the run's own validations (the stream's val scenes, every
+# FIT_CHUNK steps, wall time in metrics.csv); best.pt and last.pt are then scored on the
+# held-out scenes.
+T0=$(date +%s.%N)
+run "$PY" -m trainer fit --data "$SPEC" --out "$RUN_DIR" \
+  --time-budget "$("$PY" -c "print($FIT_BUDGET_S / 60)")" \
+  --batch-size "$FIT_BATCH" --workers "$FIT_WORKERS" --device "$DEVICE" \
+  --val-every "$FIT_CHUNK" --ckpt-every "$FIT_CHUNK" --image-every 0 --progress-every 30
+say "| step | wall s since fit started | val MAE (m, pose scale) | val Abs Rel | val RMSE (m) | val d<1.25 |"
+say "|---:|---:|---:|---:|---:|---:|"
+"$PY" - "$RUN_DIR/metrics.csv" "$T0" "$TARGET_MAE" <<'PYEOF' | tee -a "$LOG"
+import csv, sys
+rows, t0, target = {}, float(sys.argv[2]), float(sys.argv[3])
+for r in csv.DictReader(open(sys.argv[1])):
+    if r["tag"].startswith("val/"):
+        rows.setdefault(int(r["step"]), {"t": float(r["wall_time"]) - t0})[r["tag"][4:]] = float(r["value"])
+hit = None
+for step, v in sorted(rows.items()):
+    print(f"| {step} | {v['t']:.0f} | {v['mae']:.3f} | {v['abs_rel']:.3f} | {v['rmse']:.2f} | {v['a1']:.3f} |")
+    if hit is None and v["mae"] <= target:
+        hit = (step, v["t"])
+print(f"val MAE <= {target} m: " + (f"first at step {hit[0]}, {hit[1]:.0f} s after fit started"
+                                   if hit else "not reached within the budget"))
+PYEOF
+for ck in best last; do
+  "$PY" -m trainer eval --checkpoint "$RUN_DIR/$ck.pt" --data "$HELD_DIR/64" --split train \
+    --device "$DEVICE" --json "$OUT/eval_$ck.json" >> "$LOG" 2>&1
+  say "held-out $ck.pt (pose scale): $("$PY" -c "import json,sys; r=json.load(open(sys.argv[1]))['pose_scale']
+print('MAE %.3f m, Abs Rel %.3f, RMSE %.2f m, d<1.25 %.3f' % (r['mae'], r['abs_rel'], r['rmse'], r['a1']))" "$OUT/eval_$ck.json")"
 done
-say "target $TARGET_MAE m reached: $reached after $steps steps, $elapsed s of training wall time"
 say "whole script: $(( $(date +%s) - T_START )) s; log: $LOG"
