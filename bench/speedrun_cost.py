@@ -30,9 +30,9 @@ sys.path.insert(0, str(ROOT))
 from trainer.config import OptimConfig, TrainConfig  # noqa: E402
 from trainer.data.pairs import TrainPairs, batch_to, load_sequences, train_loader  # noqa: E402
 from trainer.ema import WeightEMA  # noqa: E402
-from trainer.loop import build_optimizer  # noqa: E402
 from trainer.methods import run_config  # noqa: E402
 from trainer.methods.supervised import SupervisedMethod, SupervisedOptions  # noqa: E402
+from trainer.optimizers import build_optimizer  # noqa: E402
 
 #: row -> (batch size, optimiser settings, loss, EMA decay)
 ROWS = {
@@ -42,6 +42,9 @@ ROWS = {
     "log_l1_si loss": (32, OptimConfig(), "log_l1_si", 0.0),
     "l1 loss + SGD (original)": (32, OptimConfig(optimizer="sgd", lr=0.01, dampening=0.9,
                                                  weight_decay=4e-4), "l1", 0.0),
+    "Lion": (32, OptimConfig(optimizer="lion", lr=3e-4, betas=(0.9, 0.99)), "log_l1", 0.0),
+    "Muon (ConvMuon)": (32, OptimConfig(optimizer="muon", lr=2e-3, momentum=0.95), "log_l1",
+                        0.0),
     "batch 16": (16, OptimConfig(), "log_l1", 0.0),
     "batch 64": (64, OptimConfig(), "log_l1", 0.0),
 }
@@ -80,9 +83,15 @@ def main() -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--steps", type=int, default=4)
     p.add_argument("--json", type=Path)
+    p.add_argument("--rows", nargs="+", metavar="WORD",
+                   help="only the rows whose name contains one of these words (the baseline "
+                        "always runs)")
     a = p.parse_args()
     torch.set_num_threads(1)
-    rows = {name: Row(a.data, *spec) for name, spec in ROWS.items()}
+    first = next(iter(ROWS))
+    chosen = {n: s for n, s in ROWS.items()
+              if n == first or not a.rows or any(w.lower() in n.lower() for w in a.rows)}
+    rows = {name: Row(a.data, *spec) for name, spec in chosen.items()}
     for r in rows.values():
         for _ in range(2):
             r.step()
@@ -97,7 +106,7 @@ def main() -> int:
             wall[name].append((time.perf_counter() - w) / a.steps)
     base = statistics.median(cost[next(iter(rows))])
     out = []
-    for name, (batch, *_rest) in ROWS.items():
+    for name, (batch, *_rest) in chosen.items():
         c = statistics.median(cost[name])
         out.append({"row": name, "batch_size": batch, "cpu_s_per_step": round(c, 4),
                     "wall_s_per_step": round(statistics.median(wall[name]), 4),
