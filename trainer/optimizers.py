@@ -66,15 +66,22 @@ class Lion(torch.optim.Optimizer):
         loss = None if closure is None else closure()
         for group in self.param_groups:
             b1, b2 = group["betas"]
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                m = self.state[p].setdefault("exp_avg", torch.zeros_like(p))
-                if group["weight_decay"]:
-                    p.mul_(1 - group["lr"] * group["weight_decay"])
-                update = m.mul(b1).add_(p.grad, alpha=1 - b1).sign_()
-                p.add_(update, alpha=-group["lr"])
-                m.mul_(b2).add_(p.grad, alpha=1 - b2)
+            params = [p for p in group["params"] if p.grad is not None]
+            if not params:
+                continue
+            grads = [p.grad for p in params]
+            moms = [self.state[p].setdefault("exp_avg", torch.zeros_like(p)) for p in params]
+            # foreach ops, one call per operation over all tensors: with a loop of per-tensor
+            # ops a whole training step cost 1.18x Adam's, with these 0.93x (one run each,
+            # bench/speedrun_cost.py, 64 px, batch 32)
+            if group["weight_decay"]:
+                torch._foreach_mul_(params, 1 - group["lr"] * group["weight_decay"])
+            updates = torch._foreach_mul(moms, b1)
+            torch._foreach_add_(updates, grads, alpha=1 - b1)
+            torch._foreach_sign_(updates)
+            torch._foreach_add_(params, updates, alpha=-group["lr"])
+            torch._foreach_mul_(moms, b2)
+            torch._foreach_add_(moms, grads, alpha=1 - b2)
         return loss
 
 
