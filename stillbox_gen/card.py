@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from . import FORMAT_VERSION, __version__
+from . import __version__
 from .core.config import GeneratorConfig
 from .dataset import card_parts as parts
 from .dataset import index
@@ -227,7 +227,8 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "",
         "## How it was made",
         "",
-        f"By stillbox {__version__} (format_version {FORMAT_VERSION}), seed {cfg.seed}, with:",
+        f"By stillbox {__version__} (format_version {index.format_version_of(cfg.to_dict())}), "
+        f"seed {cfg.seed}, with:",
         "",
         "```",
         parts.portable_command(command) if command

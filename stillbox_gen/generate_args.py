@@ -67,6 +67,10 @@ def add_generate_flags(p: argparse.ArgumentParser) -> None:
                         ".npy) or pxr24 (lossy, relative error < 1.5e-5; 2.6x smaller than .npy "
                         "at 64 px, 7.1x at 512)")
     p.add_argument("--scenes-per-shard", type=int)
+    p.add_argument("--outputs", metavar="LIST",
+                   help="extra exact ground truth beside each frame, comma-separated: flow "
+                        "(forward optical flow to the next frame), normals (camera frame), "
+                        "instances (0 = walls, 1..N = primitives); docs/format.md")
     p.add_argument("--textures", type=Path, help="folder of your own photos to texture scenes with")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="any config field, e.g. --set scene.num_primitives_range=10,20 "
@@ -134,6 +138,8 @@ def resolve_config(args: argparse.Namespace) -> GeneratorConfig:
                       ("scenes_per_shard", "output.scenes_per_shard")]:
         if getattr(args, flag) is not None:
             ov[key] = getattr(args, flag)
+    if args.outputs is not None:
+        ov["output.outputs"] = tuple(n.strip() for n in args.outputs.split(",") if n.strip())
     if args.textures is not None:
         ov["output.textures_dir"] = os.path.realpath(args.textures)  # never raises on loops
     if args.displacement:

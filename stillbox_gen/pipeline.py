@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +52,9 @@ class SceneFrames:
 
     poses ``(N, 4, 4) float64`` T_world_cam (world = frame 0's camera); K ``(3, 3) float64``;
     rgb ``(N, H, W, 3) uint8``; depth ``(N, H, W) float32`` planar z-depth, metres (0 = no hit).
+    extras: ``output.outputs`` -> array (docs/format.md, "Extra outputs"): ``"flow"`` ``(N - 1,
+    H, W, 2) float32`` to the next frame, ``"normals"`` ``(N, H, W, 3) float32`` camera frame,
+    ``"instances"`` ``(N, H, W) uint16``; empty without them.
     """
 
     spec: SceneSpec
@@ -60,6 +63,7 @@ class SceneFrames:
     poses: np.ndarray
     rgb: np.ndarray
     depth: np.ndarray
+    extras: dict = field(default_factory=dict)
 
 
 def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> SceneSpec:
@@ -85,13 +89,35 @@ def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, ren
 
     spec = build_scene(cfg, scene_index, bank)
     meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it
+    outputs = cfg.output.outputs
+    labels = None  # the id/normal pass's mesh, built once per scene like the meshes
+    if "normals" in outputs or "instances" in outputs:
+        from .world.instances import instance_mesh
+
+        labels = instance_mesh(spec.scene, meshes)
     if cfg.materials.mode != "matte":  # the cube map is seen from the middle of the path
         meshes = shaded_meshes(spec.scene, meshes, cfg.materials, 0.5 * spec.motion.path_end())
     poses = spec.motion.poses()
     for r in resolutions:
         K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
         rgb, depth = renderer.render_sequence(meshes, poses, K, r, r)
-        yield SceneFrames(spec, r, K, poses, rgb, depth)
+        yield SceneFrames(spec, r, K, poses, rgb, depth,
+                          extra_outputs(outputs, renderer, labels, depth, poses, K, r))
+
+
+def extra_outputs(outputs, renderer, labels, depth, poses, K, size: int) -> dict:
+    """:class:`SceneFrames` ``extras`` of one scene at one size: flow from the rendered
+    ``depth`` and the poses on the CPU (:mod:`world.flow`), normals and ids from the
+    renderer's id/normal pass of ``labels`` (``world.instances.InstanceMesh``)."""
+    out = {}
+    if "flow" in outputs:
+        from .world.flow import sequence_flow
+
+        out["flow"] = sequence_flow(depth, K, poses)
+    if labels is not None:
+        normals, ids = renderer.render_labels(labels, poses, K, size, size)
+        out.update({"normals": normals, "instances": ids})
+    return {k: out[k] for k in outputs}
 
 
 # ----------------------------------------------------------------------------- planning
@@ -202,6 +228,9 @@ def generate_shard(
             pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion
             for k in range(len(fr.poses)):
                 writers[r].write_frame(pos, k, fr.rgb[k], fr.depth[k])
+            for output, arrays in fr.extras.items():
+                for k, a in enumerate(arrays):
+                    writers[r].write_extra(output, pos, k, a)
             done_here += len(fr.poses)
             entries[r].append(
                 index.scene_entry(
@@ -218,6 +247,7 @@ def generate_shard(
                     scene_index=scene_index,
                     seed=cfg.seed,
                     scene=fr.spec.scene.to_dict(),
+                    outputs=o.outputs,
                 )
             )
         frames += done_here

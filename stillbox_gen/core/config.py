@@ -42,6 +42,7 @@ DEPTH_FORMATS = ("npy", "exr")
 EXR_COMPRESSIONS = ("zip", "pxr24")  # see stillbox_gen/dataset/exr.py
 SHADING_MODES = ("flat", "lit")
 RENDER_BACKENDS = ("auto", "egl", "osmesa")
+EXTRA_OUTPUTS = ("flow", "normals", "instances")  # output.outputs (docs/format.md)
 
 
 class ConfigError(ValueError):
@@ -137,6 +138,9 @@ class OutputConfig:
     scenes_per_shard: int = 50
     split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)  # train, val, test scenes
     textures_dir: str | None = None  # user photo collection; None = bundled bank
+    # Extra exact ground truth beside each frame, any of EXTRA_OUTPUTS (docs/format.md, "Extra
+    # outputs"). Empty = format 4's files and config exactly; else format 5.
+    outputs: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -160,7 +164,11 @@ class GeneratorConfig:
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclass_io.to_dict(self)
+        """Every field; ``output.outputs`` only when set (else format 4's config exactly)."""
+        d = dataclass_io.to_dict(self)
+        if not d["output"]["outputs"]:
+            del d["output"]["outputs"]
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -359,6 +367,9 @@ def _validate(c: GeneratorConfig) -> None:
             _check(share == 0 or got[name] > 0, "output.split_fractions", fr,
                    f"{n} scenes at {res} px give no {name} scene: use more scenes or set the "
                    f"{name} fraction to 0")
+    for name in o.outputs:
+        _check(name in EXTRA_OUTPUTS, "output.outputs", name, f"choose from {EXTRA_OUTPUTS}")
+    _check(len(set(o.outputs)) == len(o.outputs), "output.outputs", o.outputs, "duplicates")
     validate_materials(c.materials, _check)
     if c.materials.mode != "matte":
         _check(r.shading == "lit", "render.shading", r.shading,

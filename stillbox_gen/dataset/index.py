@@ -36,8 +36,10 @@ import numpy as np
 
 from ..core.safepath import check_name, ensure_inside
 from ..world.geometry import intrinsics_from_fov, invert_transform, make_transform, matrix_from_quat
+from . import extras as extra_files
 from . import schema
 from .decode import DatasetError, first_line, load_depth, load_image
+from .versions import check_format, format_version_of  # noqa: F401 - re-exported
 
 METADATA_FILE = "metadata.json"
 DATASET_FILE = "dataset.json"
@@ -88,14 +90,16 @@ def scene_entry(
     scene_index: int,
     seed: int,
     scene: dict,
+    outputs: tuple[str, ...] = (),
 ) -> dict:
     """One ``metadata.json["scenes"]`` entry: every original field, then our additions.
 
     velocity ``(3,)`` m/s world frame; angular_velocity ``(3,)`` rad/s; poses ``(N,4,4)``
-    T_world_cam; quaternions ``(N,4)`` [w,x,y,z] of R_world_cam; intrinsics ``(3,3)``.
+    T_world_cam; quaternions ``(N,4)`` [w,x,y,z] of R_world_cam; intrinsics ``(3,3)``;
+    outputs: the extra outputs written (:mod:`extras`: their file lists; none = format 4's).
     """
     has_rotation = bool(np.any(np.asarray(angular_velocity) != 0))
-    return {
+    return extra_files.scene_keys(outputs, scene_pos, num_frames) | {
         # --- read by the original loaders
         "imgs": [image_name(scene_pos, k, image_ext) for k in range(num_frames)],
         "depth": [depth_name(scene_pos, k, depth_ext) for k in range(num_frames)],
@@ -134,11 +138,11 @@ def dataset_info(*, config: dict, counts: dict[str, dict], splits: dict[str, dic
     each split, and the run facts ``created`` (ISO 8601 UTC) and ``last_run`` (``frames``,
     ``seconds``; None) - the only non-deterministic content of a dataset - and
     ``environment`` (``provenance.environment``: the renderer and library versions)."""
-    from .. import FORMAT_VERSION, __version__
+    from .. import __version__
 
     return {
         "format": "stillbox",
-        "format_version": FORMAT_VERSION,
+        "format_version": format_version_of(config),
         "generator_version": __version__,
         "config": config,
         "resolutions": list(config["render"]["resolutions"]),
@@ -196,10 +200,30 @@ class Sequence(SequenceQueries):
     scene_index: int | None
     seed: int | None
     scene: dict | None
+    extra_files: dict | None = None  # output name -> tuple of Paths (:mod:`extras`)
 
     @property
     def length(self) -> int:
         return len(self.image_files)
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The extra outputs this sequence has (``"flow"``, ``"normals"``, ``"instances"``)."""
+        return tuple(self.extra_files or ())
+
+    def load_extra(self, output: str, k: int) -> np.ndarray:
+        """Frame k's ``output`` (:mod:`extras`): flow ``(H, W, 2) float32`` to frame k+1 (none
+        for the last frame), normals ``(H, W, 3) float32``, instances ``(H, W) uint16``.
+        DatasetError when the sequence has none, or as for images."""
+        files = (self.extra_files or {}).get(output, ())
+        if not 0 <= k < len(files):
+            why = "the last frame has no next frame" if output == "flow" and files else (
+                f"the sequence has {output!r} for frames 0..{len(files) - 1}" if files
+                else f"the dataset has no {output!r} (generate with --outputs {output})")
+            raise DatasetError(f"{self.shard_dir} scene {self.position}: no {output} for "
+                               f"frame {k}: {why}")
+        path = ensure_inside(files[k], self.shard_dir, f"{output} file", DatasetError)
+        return extra_files.decode(output, path, self.resolution)
 
     def load_image(self, k: int) -> np.ndarray:
         """``(H, W, 3) uint8`` RGB of frame k (DatasetError if it leaves the shard, does not
@@ -323,6 +347,8 @@ class ResolutionRoot:
                 scene_index=e.get("scene_index"),
                 seed=e.get("seed"),
                 scene=e.get("scene"),
+                extra_files={o: tuple(d / name for name in e[o])
+                             for o in extra_files.OUTPUTS if o in e} or None,
             )
 
 
@@ -341,26 +367,6 @@ def open_resolution_root(path: str | Path) -> ResolutionRoot:
             raise DatasetError(f"{p} holds resolutions {ds.resolutions}: pass one, e.g. {example}")
         return ds.root(ds.resolutions[0])
     return ResolutionRoot(p)
-
-
-def check_format(info: Any, path: Path) -> int:
-    """The ``format_version`` of a ``dataset.json`` we can read, else DatasetError (one line:
-    a newer version asks for a newer stillbox)."""
-    from .. import FORMAT_VERSION, READABLE_FORMAT_VERSIONS
-
-    version = info.get("format_version") if isinstance(info, dict) else None
-    if not isinstance(info, dict) or info.get("format") != "stillbox":
-        raise DatasetError(f"{path} is not a stillbox dataset.json (no \"format\": \"stillbox\")")
-    if isinstance(version, bool) or not isinstance(version, int):
-        raise DatasetError(f"{path}: format_version must be an integer, got {version!r}")
-    if version not in READABLE_FORMAT_VERSIONS:
-        newer = version > FORMAT_VERSION
-        raise DatasetError(
-            f"{path}: format_version {version} is "
-            + ("newer than this stillbox reads" if newer else "not a known version")
-            + f" (reads {', '.join(map(str, READABLE_FORMAT_VERSIONS))})"
-            + ("; upgrade stillbox" if newer else ""))
-    return version
 
 
 class Dataset:

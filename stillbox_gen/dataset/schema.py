@@ -15,7 +15,9 @@ Checked, per shard ``metadata.json`` (docs/format.md, "Rules the original loader
   (optional) ``[]`` or one ``[w, x, y, z]`` of finite numbers per frame; ``angular_velocity``
   (optional) 3 finite numbers; ``poses`` (optional) ``(N, 4, 4)`` finite; ``intrinsics``
   (optional) ``(3, 3)`` finite; ``scene_index`` / ``seed`` (optional) integers or null;
-  ``scene`` (optional) an object or null. Booleans are never numbers.
+  ``scene`` (optional) an object or null; ``flow`` / ``normals`` / ``instances`` (optional,
+  :mod:`extras`) lists of ``length - 1`` / ``length`` / ``length`` safe names with the
+  output's suffix. Booleans are never numbers.
 
 ``dataset.json``: a JSON object; ``resolutions`` a non-empty list of distinct integers in
 [1, 65536]; ``counts`` (optional) ``{res: {scenes, shards, frames: int, ...}}``; ``splits``
@@ -146,7 +148,9 @@ def scene_problems(e: Any, label: str, shard_dir: str) -> list[str]:
             out.append(f"{label}: {key} must be an integer, got {short(e[key])}")
     if e.get("scene") is not None and not isinstance(e["scene"], dict):
         out.append(f"{label}: scene must be an object, got {short(e['scene'])}")
-    return out
+    from .extras import entry_problems  # here: extras -> decode -> schema at import time
+
+    return out + entry_problems(e, label, shard_dir, n)
 
 
 def dataset_info_problems(info: Any, label: str) -> list[str]:

@@ -152,6 +152,15 @@ class ShardWriter:
             write_exr_depth(depth_path, depth, self.output.exr_compression)
             self.bytes_written += depth_path.stat().st_size
 
+    def write_extra(self, output: str, scene_pos: int, frame: int, array: np.ndarray) -> None:
+        """One frame's extra output (:mod:`extras`: ``"flow"`` ``(H, W, 2) float32``,
+        ``"normals"`` ``(H, W, 3) float32``, ``"instances"`` ``(H, W) uint16``)."""
+        from . import extras
+
+        data = extras.encode(output, array)
+        (self.stage_dir / extras.file_name(output, scene_pos, frame)).write_bytes(data)
+        self.bytes_written += len(data)
+
     def publish(self, metadata: dict) -> Path:
         """Write metadata.json last, fsync, and move the shard into the resolution root."""
         text = index.dumps(metadata)

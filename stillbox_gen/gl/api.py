@@ -42,6 +42,7 @@ GL_VENDOR = 0x1F00
 GL_RENDERER = 0x1F01
 GL_VERSION = 0x1F02
 GL_UNSIGNED_BYTE = 0x1401
+GL_UNSIGNED_SHORT = 0x1403
 GL_UNSIGNED_INT = 0x1405
 GL_FLOAT = 0x1406
 GL_COLOR = 0x1800
@@ -62,6 +63,9 @@ GL_TEXTURE_MAX_LEVEL = 0x813D
 GL_MULTISAMPLE = 0x809D
 GL_DEPTH_COMPONENT24 = 0x81A6
 GL_R32F = 0x822E
+GL_R16UI = 0x8234
+GL_RGBA32F = 0x8814
+GL_RED_INTEGER = 0x8D94
 GL_TEXTURE0 = 0x84C0
 GL_TEXTURE1 = 0x84C1
 GL_TEXTURE_CUBE_MAP = 0x8513
@@ -128,6 +132,7 @@ _GL_FUNCS: dict[str, tuple] = {
     "glVertexAttribPointer": (None, (GLuint, GLint, GLenum, GLboolean, GLsizei, P)),
     "glDrawElements": (None, (GLenum, GLsizei, GLenum, P)),
     "glClearBufferfv": (None, (GLenum, GLint, P)),
+    "glClearBufferuiv": (None, (GLenum, GLint, P)),
     # textures
     "glGenTextures": (None, (GLsizei, P)),
     "glDeleteTextures": (None, (GLsizei, P)),

@@ -49,6 +49,7 @@ assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_P
 from ..world.materials import WALL_ATTRIBUTES  # noqa: E402
 from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
+from .labels import LabelPass  # noqa: E402
 from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 from .shading import (  # noqa: E402
@@ -134,6 +135,7 @@ class GLContext:
         self._runs: list[tuple] = []  # material scenes: (tex, vao, byte offset, count, (8,) f32)
         self._env_runs: list[tuple] = []
         self._driver_id: str | None = None
+        self._labels: LabelPass | None = None  # the id/normal pass, compiled on first use
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
         self._check("context setup")
@@ -181,6 +183,22 @@ class GLContext:
         gl.glReadBuffer(A.GL_COLOR_ATTACHMENT1)
         gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
+
+    def render_labels(self, mesh, T_cam_world, clip_from_cam, width, height, normals, ids):
+        """The id/normal pass (:mod:`.labels`) of ``mesh`` (a ``world.instances.InstanceMesh``)
+        from the same camera as :meth:`render`, into ``normals (H, W, 3) float32`` and ``ids
+        (H, W) uint16``; the RGB/depth pass's program and framebuffer are rebound after."""
+        from ..world.instances import NO_HIT
+
+        self._make_current()
+        if self._labels is None:
+            self._labels = LabelPass(gl, NO_HIT)
+        PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
+        self._labels.render(gl, mesh, PV, T_cam_world[:3, :3], width, height, normals, ids)
+        gl.glBindVertexArray(0)
+        gl.glUseProgram(self._material.program if self._shaded else self._program)
+        self._fbo_bound = None  # the next render() rebinds its own framebuffer
+        self._check("label pass")
 
     def _draw(self, T_cam_world, clip_from_cam, runs=None):
         """Clear the bound framebuffer and draw the current scene from ``T_cam_world``
@@ -381,6 +399,8 @@ class GLContext:
                 gl.delete(gl.glDeleteRenderbuffers, rbs)
             self._fbos.clear()
             gl.glDeleteProgram(self._program)
+            if self._labels is not None:
+                self._labels.close(gl)
             if self._material is not None:
                 gl.glDeleteProgram(self._material.program)
             gl.delete(gl.glDeleteVertexArrays, [self._dummy_vao])

@@ -60,6 +60,14 @@ class FakeRenderer:
         out = [self.render(meshes, T, K, width, height) for T in poses]
         return np.stack([o[0] for o in out]), np.stack([o[1] for o in out])
 
+    def render_labels(self, mesh, poses, K, width, height):
+        """Matches the fronto-parallel plane of :meth:`render`: every normal ``(0, 0, -1)``
+        (towards the camera), every id 0 (a wall)."""
+        n = len(poses)
+        normals = np.zeros((n, height, width, 3), np.float32)
+        normals[..., 2] = -1.0
+        return normals, np.zeros((n, height, width), np.uint16)
+
     def describe(self) -> dict[str, str]:
         """Like ``PyrenderRenderer.describe``: no GL at all."""
         return {"backend": "fake", "vendor": "stillbox", "renderer": "FakeRenderer",

@@ -357,6 +357,21 @@ class GLRenderer:
             self._frame(gl, meshes, T, K, int(width), int(height), out=(rgb[i], depth[i]))
         return rgb, depth
 
+    def render_labels(self, mesh, poses, K, width, height):
+        """Instance ids and normals of ``mesh`` (``world.instances.InstanceMesh`` of the scene
+        whose meshes :meth:`render_sequence` draws) from ``poses (N, 4, 4) float64``
+        T_world_cam -> ``normals (N, H, W, 3) float32`` unit, OpenCV camera frame, towards the
+        camera (0 = nothing hit), ``ids (N, H, W) uint16`` (``instances.NO_HIT`` = nothing).
+        A pass of its own (:mod:`.labels`): RGB and depth are unchanged by it."""
+        poses = np.asarray(poses, dtype=np.float64)
+        w, h = int(width), int(height)
+        normals = np.empty((len(poses), h, w, 3), np.float32)
+        ids = np.empty((len(poses), h, w), np.uint16)
+        gl, clip = self._context(), self._clip(K, w, h)
+        for i, T in enumerate(poses):
+            gl.render_labels(mesh, invert_rigid(T), clip, w, h, normals[i], ids[i])
+        return normals, ids
+
     def describe(self) -> dict[str, str]:
         """What rendered: ``backend`` (egl / osmesa), ``vendor``, ``renderer``, ``version``
         (the GL strings; on Mesa the version names the Mesa release, e.g. ``4.5 (Core

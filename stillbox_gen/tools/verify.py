@@ -14,7 +14,8 @@ or the original Still Box). Checks, per resolution root:
   ``args.fov``, ``args.resolution`` = [W, H], ``scenes``); per scene ``imgs``/``depth`` of
   ``length`` entries; every file exists, and no unlisted file sits beside them; images decode
   fully to ``(H, W, 3) uint8``; depth decodes to ``(H, W) float32``, finite and > 0; pose 0 =
-  identity, ``intrinsics`` = the FOV's K;
+  identity, ``intrinsics`` = the FOV's K; the extra outputs' files (``flow``, ``normals``,
+  ``instances``: :mod:`verify_extras`), flow recomputed from the stored depth and poses;
 - ``reproject`` > 0: on that many scenes (spread evenly), the last frame is warped into the
   first (the middle two frames when those overlap too little) with the stored depth, relative
   pose and K (numpy, bilinear); the photometric error must be the lowest among the stored pose
@@ -40,6 +41,7 @@ from ..core.safepath import check_name, is_inside
 from ..dataset import schema
 from ..dataset.index import DATASET_FILE, METADATA_FILE, SPLITS, DatasetError, check_format
 from .reproject import reprojection
+from .verify_extras import check_scene_extras
 
 #: the stored pose's warp error may exceed the best wrong alternative's by this factor at most
 #: (tiny preset, 64 px: correct poses 0.3-0.98 of the best alternative, corrupted ones >= 1.5;
@@ -258,6 +260,7 @@ def _check_shard(root: str, shard: str, reproject: int):
         for name in depths:
             seen.add(name)
             ok &= _check_file(d, name, label, _check_depth, W, H, problems)
+        seen |= check_scene_extras(d, e, label, W, H, problems)
         frames += len(imgs)
         if ok and len(imgs) >= 2:
             good.append((pos, e))
