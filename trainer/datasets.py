@@ -24,6 +24,8 @@ What is here (names kept stable across versions; their implementations live in
   with ground-truth poses, optional depth), :class:`FolderSequences` (real footage in the
   SfMLearner layout), :func:`open_sequences` (either, by what the folder holds), samples
   :class:`SequenceSample`;
+- **frames** (dense tasks): :class:`StillboxFrames`, one ``dict`` sample per frame with
+  depth, pose, K and, when the dataset has them, ``flow``, ``normals``, ``instances``;
 - **streams** (scenes rendered on the fly, no disk): :func:`stream_pairs`,
   :func:`stream_windows` (``IterableDataset``; the same samples as the on-disk datasets of the
   same scenes), :class:`SceneStream` for your own per-chunk transform.
@@ -39,6 +41,7 @@ from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.core.presets import preset_config
 from stillbox_gen.stream import RenderedSequence
 
+from .data.frames import StillboxFrames
 from .data.pairs import (
     EvalPairs,
     PairBatch,
@@ -53,8 +56,8 @@ from .data.streaming import PairChunk, WindowChunk
 
 __all__ = [
     "EvalPairs", "FolderSequences", "PairBatch", "PairSample", "RenderedSequence", "SceneStream",
-    "SequenceSample", "StillboxSequences", "TrainPairs", "images_to_float", "load_sequences",
-    "open_sequences", "stream_pairs", "stream_windows",
+    "SequenceSample", "StillboxFrames", "StillboxSequences", "TrainPairs", "images_to_float",
+    "load_sequences", "open_sequences", "stream_pairs", "stream_windows",
 ]
 
 

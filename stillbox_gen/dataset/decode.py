@@ -2,7 +2,8 @@
 
 Every failure is a one-line :class:`DatasetError` naming the file (a dataset is untrusted
 input); expected sizes are checked before decoding. Used by :mod:`stillbox_gen.dataset.index` (whose
-sequences read through them) and the tools that read files by name (:mod:`reproject`).
+sequences read through them; the extra outputs' files too: :func:`load_extra`) and the tools
+that read files by name (:mod:`reproject`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import schema
+from . import extras, schema
 
 
 class DatasetError(ValueError):
@@ -67,3 +68,34 @@ def load_depth(path: Path, shape: tuple[int, int] | None = None) -> np.ndarray:
         raise DatasetError(f"{path}: depth is {getattr(z, 'dtype', '?')} "
                            f"{getattr(z, 'shape', '?')}, expected numbers of shape {want}")
     return z.astype(np.float32, copy=False)
+
+
+def load_extra(output: str, path: Path, size: tuple[int, int]) -> np.ndarray:
+    """One frame's extra ``output`` file (:mod:`extras`) -> ``(H, W, C) float32`` or
+    ``(H, W) uint16`` (``size`` = ``(W, H)``, checked). DatasetError naming the file when it
+    does not decode or has another shape or type."""
+    W, H = size
+    try:
+        if output == "instances":
+            from PIL import Image
+
+            with Image.open(path) as im:
+                if tuple(im.size) != (W, H) or im.format != "PNG" or im.mode not in (
+                        "I;16", "I"):
+                    raise DatasetError(f"{path}: {im.format} {im.mode} {im.size[0]}x"
+                                       f"{im.size[1]}, expected a 16-bit PNG of {W}x{H}")
+                a = np.asarray(im)
+            if a.min(initial=0) < 0 or a.max(initial=0) > 65535:
+                raise DatasetError(f"{path}: instance ids outside 0..65535")
+            return a.astype(np.uint16)
+        a = np.load(path, allow_pickle=False)
+    except DatasetError:
+        raise
+    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
+        raise DatasetError(f"{path}: {output} does not decode ({type(e).__name__}: "
+                           f"{first_line(e)})") from None
+    want = (H, W, extras.CHANNELS[output])
+    if not isinstance(a, np.ndarray) or a.dtype != np.float32 or a.shape != want:
+        raise DatasetError(f"{path}: {output} is {getattr(a, 'dtype', '?')} "
+                           f"{getattr(a, 'shape', '?')}, expected float32 {want}")
+    return a

@@ -13,19 +13,18 @@ ignore extra keys):
   0 = walls, ``i + 1`` = the scene description's primitive ``i``, 65535 = nothing hit
   (``world.instances``); ``length`` names.
 
-stdlib + numpy (+ Pillow for the PNG, imported where used), like :mod:`index`.
+stdlib + numpy (+ Pillow for the PNG, imported where used), like :mod:`index`; the files are
+decoded by :func:`stillbox_gen.dataset.decode.load_extra`.
 """
 
 from __future__ import annotations
 
 import io
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..core.safepath import check_name
-from .decode import DatasetError, first_line
 
 OUTPUTS = ("flow", "normals", "instances")  # = core.config.EXTRA_OUTPUTS, in metadata order
 PREFIX = {"flow": "Flow", "normals": "Normals", "instances": "Instances"}
@@ -60,37 +59,6 @@ def encode(output: str, array: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, np.ascontiguousarray(array, dtype=np.float32), allow_pickle=False)
     return buf.getvalue()
-
-
-def decode(output: str, path: Path, size: tuple[int, int]) -> np.ndarray:
-    """One frame's ``output`` file -> ``(H, W, C) float32`` or ``(H, W) uint16`` (``size`` =
-    ``(W, H)``, checked). DatasetError naming the file when it does not decode or has another
-    shape or type."""
-    W, H = size
-    try:
-        if output == "instances":
-            from PIL import Image
-
-            with Image.open(path) as im:
-                if tuple(im.size) != (W, H) or im.format != "PNG" or im.mode not in (
-                        "I;16", "I"):
-                    raise DatasetError(f"{path}: {im.format} {im.mode} {im.size[0]}x"
-                                       f"{im.size[1]}, expected a 16-bit PNG of {W}x{H}")
-                a = np.asarray(im)
-            if a.min(initial=0) < 0 or a.max(initial=0) > 65535:
-                raise DatasetError(f"{path}: instance ids outside 0..65535")
-            return a.astype(np.uint16)
-        a = np.load(path, allow_pickle=False)
-    except DatasetError:
-        raise
-    except Exception as e:  # noqa: BLE001 - any decoder error is the file's problem
-        raise DatasetError(f"{path}: {output} does not decode ({type(e).__name__}: "
-                           f"{first_line(e)})") from None
-    want = (H, W, CHANNELS[output])
-    if not isinstance(a, np.ndarray) or a.dtype != np.float32 or a.shape != want:
-        raise DatasetError(f"{path}: {output} is {getattr(a, 'dtype', '?')} "
-                           f"{getattr(a, 'shape', '?')}, expected float32 {want}")
-    return a
 
 
 def entry_problems(e: dict, label: str, shard_dir: str, n: int | None) -> list[str]:

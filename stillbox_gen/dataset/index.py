@@ -38,7 +38,7 @@ from ..core.safepath import check_name, ensure_inside
 from ..world.geometry import intrinsics_from_fov, invert_transform, make_transform, matrix_from_quat
 from . import extras as extra_files
 from . import schema
-from .decode import DatasetError, first_line, load_depth, load_image
+from .decode import DatasetError, first_line, load_depth, load_extra, load_image
 from .versions import check_format, format_version_of  # noqa: F401 - re-exported
 
 METADATA_FILE = "metadata.json"
@@ -223,7 +223,7 @@ class Sequence(SequenceQueries):
             raise DatasetError(f"{self.shard_dir} scene {self.position}: no {output} for "
                                f"frame {k}: {why}")
         path = ensure_inside(files[k], self.shard_dir, f"{output} file", DatasetError)
-        return extra_files.decode(output, path, self.resolution)
+        return load_extra(output, path, self.resolution)
 
     def load_image(self, k: int) -> np.ndarray:
         """``(H, W, 3) uint8`` RGB of frame k (DatasetError if it leaves the shard, does not

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ..core.safepath import check_name
+from .extras import entry_problems
 
 DEPTH_SUFFIXES = (".npy", ".exr")
 COUNT_KEYS = ("scenes", "shards", "frames")  # what verify compares; other count keys are free
@@ -148,8 +149,6 @@ def scene_problems(e: Any, label: str, shard_dir: str) -> list[str]:
             out.append(f"{label}: {key} must be an integer, got {short(e[key])}")
     if e.get("scene") is not None and not isinstance(e["scene"], dict):
         out.append(f"{label}: scene must be an object, got {short(e['scene'])}")
-    from .extras import entry_problems  # here: extras -> decode -> schema at import time
-
     return out + entry_problems(e, label, shard_dir, n)
 
 

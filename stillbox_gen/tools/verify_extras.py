@@ -16,7 +16,7 @@ import numpy as np
 
 from ..core.safepath import is_inside
 from ..dataset import extras
-from ..dataset.decode import DatasetError, load_depth
+from ..dataset.decode import DatasetError, load_depth, load_extra
 from ..world.flow import forward_flow
 from ..world.instances import NO_HIT
 
@@ -40,7 +40,7 @@ def check_scene_extras(d: Path, e: dict, label: str, W: int, H: int,
                 problems.append(f"{p}: missing {output} file")
                 continue
             try:
-                a = extras.decode(output, p, (W, H))
+                a = load_extra(output, p, (W, H))
                 why = _content_problem(output, a, d, e, k, W, H)
             except DatasetError as err:
                 why = str(err).removeprefix(f"{p}: ")
