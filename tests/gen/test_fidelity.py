@@ -92,11 +92,15 @@ def test_format_version_is_read_old_accepted_future_refused(worlds, tmp_path, ca
         info["format_version"] = old
         (copy / "dataset.json").write_text(json.dumps(info))
         assert len(open_resolution_root(copy / "64").sequences()) == 36
+    # 5 (format 4 plus extra outputs) reads; 6 is the first version from the future
     info["format_version"] = 5
     (copy / "dataset.json").write_text(json.dumps(info))
+    assert len(open_resolution_root(copy / "64").sequences()) == 36
+    info["format_version"] = 6
+    (copy / "dataset.json").write_text(json.dumps(info))
     for opener in (lambda: Dataset(copy), lambda: open_resolution_root(copy / "64")):
-        with pytest.raises(DatasetError, match="format_version 5 is newer .* upgrade stillbox"):
+        with pytest.raises(DatasetError, match="format_version 6 is newer .* upgrade stillbox"):
             opener()
     assert main(["verify", str(copy)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "format_version 5" in err[0]
+    assert len(err) == 1 and "format_version 6" in err[0]
