@@ -10,6 +10,9 @@ the name up to the first dot, its ``__key__``)::
         <key>.depth.npy           # (H, W) float32 planar z-depth, metres (np.load)
         <key>.pose.npy            # (4, 4) float64 T_world_cam, world = frame 0 of the scene
         <key>.intrinsics.npy      # (3, 3) float64 K of the image as stored, pixels
+        <key>.flow.npy            # only in datasets generated with --outputs flow (not for
+        <key>.normals.npy         #   a scene's last frame), normals, instances: the files
+        <key>.instances.png       #   as stored (docs/format.md, "Extra outputs")
         <key>.json                # scene_index, frame, length, time_step, speed (m/s),
                                   #   angular_velocity (rad/s), shard, position, split
 
@@ -75,11 +78,17 @@ def sample_files(seq: Sequence, k: int, split: str) -> list[tuple[str, bytes]]:
             "time_step": seq.time_step, "speed": [float(x) for x in seq.velocity],
             "angular_velocity": [float(x) for x in seq.angular_velocity],
             "shard": seq.shard, "position": seq.position, "split": split}
+    extras = []
+    for output, files in (seq.extra_files or {}).items():
+        if k < len(files):  # flow: none for the last frame
+            seq.load_extra(output, k)  # checked (containment, shape) before it is copied
+            extras.append((f"{key}.{output}{files[k].suffix}", files[k].read_bytes()))
     return [
         (f"{key}{img.suffix.lower()}", img.read_bytes()),
         (f"{key}.depth.npy", _npy_bytes(seq.load_depth(k).astype(np.float32))),
         (f"{key}.pose.npy", _npy_bytes(np.asarray(seq.poses[k], dtype=np.float64))),
         (f"{key}.intrinsics.npy", _npy_bytes(np.asarray(seq.intrinsics, dtype=np.float64))),
+        *extras,
         (f"{key}.json", json.dumps(meta, sort_keys=True).encode()),
     ]
 

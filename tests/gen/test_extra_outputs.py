@@ -256,3 +256,20 @@ def test_verify_checks_the_extra_files(tmp_path, extras_ds):
     assert "Flow_0000_00.npy: flow differs from the one of the stored depth" in problems
     assert "Normals_0000_01.npy: missing normals file" in problems
     assert "bogus.npy: not listed" in problems
+
+
+def test_webdataset_export_carries_the_extra_files(tmp_path, extras_ds):
+    import io
+
+    from stillbox_gen.tools.export_wds import export_webdataset, iter_samples
+
+    dst = tmp_path / "wds"
+    export_webdataset(extras_ds, dst)
+    samples = list(iter_samples(sorted(dst.glob("train-*.tar"))))
+    assert len(samples) == 3 * 3  # 3 train scenes x 3 frames
+    seq = open_resolution_root(extras_ds / "64").sequences("train")[0]
+    first, last = samples[0], samples[2]
+    assert {"flow.npy", "normals.npy", "instances.png"} <= set(first)
+    assert "flow.npy" not in last and "normals.npy" in last  # no flow after the last frame
+    np.testing.assert_array_equal(np.load(io.BytesIO(first["flow.npy"])), seq.load_extra("flow", 0))
+    assert first["instances.png"] == seq.extra_files["instances"][0].read_bytes()
