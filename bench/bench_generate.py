@@ -16,6 +16,11 @@ printed beside them. Each measurement is the best of ``--repeat`` runs.
     bank into a temp dir: scene sampling, meshing, rendering, JPEG + .npy writing, metadata;
     once per ``--jpeg-encoder`` (``output.jpeg_encoder``), interleaved with (a) in every repeat.
 
+(d) with ``--outputs SET [SET ...]`` (e.g. ``flow normals instances flow,normals,instances``):
+    end-to-end with ``output.outputs`` = each SET (first ``--jpeg-encoder``), interleaved with
+    (a) and (b), and its CPU time as a ratio to (b) without extra outputs: the extra cost of
+    each output (normals and instances share one GL pass: either pays for it).
+
 (c) with ``--stock-pyrender``: stock pyrender rendering the same scenes (``bench/stock_pyrender.py``
     in a child process with the same environment, right after (a) and (b) at each size; its
     own best of ``--repeat``), and render-only / stock as a ratio.
@@ -72,6 +77,8 @@ def main(argv=None) -> None:
     ap.add_argument("--jpeg-encoder", nargs="+", default=["simplejpeg"], choices=JPEG_ENCODERS)
     ap.add_argument("--materials", nargs="+", default=["original", "matte"],
                     choices=["original", "matte"])
+    ap.add_argument("--outputs", nargs="+", default=[], metavar="SET",
+                    help="also time end-to-end with these output.outputs sets (comma lists)")
     ap.add_argument("--stock-pyrender", action="store_true",
                     help="also time stock pyrender on the same scenes (child process)")
     args = ap.parse_args(argv)
@@ -81,11 +88,13 @@ def main(argv=None) -> None:
     from stillbox_gen.world.meshes import scene_meshes
     from stillbox_gen.world.textures import TextureBank
 
-    rows = []
+    rows, out_rows = [], []
     bank = TextureBank.bundled()
     for res in args.resolutions:
         for mode in args.materials:
-            rows.append(_measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes))
+            row = _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes)
+            rows.append(row[:-1])
+            out_rows.append((res, mode, row[-1]))
         if args.stock_pyrender:
             rows[-1] = rows[-1][:-1] + (_stock_pyrender(args, res),)
 
@@ -106,6 +115,14 @@ def main(argv=None) -> None:
                       f"{fr / stock['fps_cpu']:.1f}x")
         print(f"| {res} | {mode} | {prims:.0f} | {tris:.0f} | {fr:.0f} (wall {wr:.0f}) | "
               f"{cells} |")
+    if args.outputs:
+        print(f"\nextra outputs, end-to-end ({args.jpeg_encoder[0]}), CPU time / the same run "
+              "without them\n")
+        print("| px | materials | outputs | end-to-end fps | time / without |")
+        print("|---:|---|---|---:|---:|")
+        for res, mode, extra in out_rows:
+            for name, (fps, ratio) in extra.items():
+                print(f"| {res} | {mode} | {name} | {fps:.0f} | {ratio:.2f} |")
 
 
 def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tuple:
@@ -146,12 +163,18 @@ def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tu
     fns = {"render": render_only}
     for enc, c in cfgs.items():
         fns[enc] = lambda c=c: end_to_end(c)
+    for name in args.outputs:
+        c = cfg.override({"output.outputs": tuple(name.split(","))}).validate()
+        fns[f"outputs:{name}"] = lambda c=c: end_to_end(c)
     best = _best_interleaved(fns, args.repeat)
     renderer.close()
     cpu_r, wall_r = best["render"]
+    base = best[args.jpeg_encoder[0]][0]
+    extra = {n: (n_frames / best[f"outputs:{n}"][0], best[f"outputs:{n}"][0] / base)
+             for n in args.outputs}
     return (res, mode, prims, tris, n_frames / cpu_r, n_frames / wall_r,
             [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0]) for e in cfgs],
-            None)
+            None, extra)
 
 
 def _stock_pyrender(args, res: int) -> dict:

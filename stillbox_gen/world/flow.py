@@ -27,21 +27,21 @@ def forward_flow(depth: np.ndarray, K: np.ndarray, T_world_cam_k: np.ndarray,
     H, W = z.shape
     T = np.linalg.inv(np.asarray(T_world_cam_k1, np.float64)) @ np.asarray(T_world_cam_k,
                                                                              np.float64)
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    # X_k = z K^-1 (u, v, 1) with K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] (s = 0 here)
-    y = (v - cy) / fy
-    x = (u - cx - K[0, 1] * y) / fx
-    P = np.stack([x * z, y * z, z], axis=-1)  # (H, W, 3) frame k camera points
-    Q = P @ T[:3, :3].T + T[:3, 3]
-    Z = Q[..., 2]
+    R, t = T[:3, :3], T[:3, 3]
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    u = np.arange(W, dtype=np.float64)[None, :]
+    v = np.arange(H, dtype=np.float64)[:, None]
+    y = (v - cy) / fy  # K^-1 (u, v, 1) = (x, y, 1), K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]
+    x = (u - cx - s * y) / fx
+    # X_k1 = R (z (x, y, 1)) + t = z (R[:, 0] x + R[:, 1] y + R[:, 2]) + t, per component:
+    # elementwise on (H, W) planes, ~5x faster than a (H W, 3) @ (3, 3) product
+    X, Y, Z = (z * (R[i, 0] * x + R[i, 1] * y + R[i, 2]) + t[i] for i in range(3))
     ok = np.isfinite(z) & (z > 0) & (Z > 0)
-    Zs = np.where(ok, Z, 1.0)
-    flow = np.empty((H, W, 2), np.float64)
-    flow[..., 0] = fx * Q[..., 0] / Zs + K[0, 1] * Q[..., 1] / Zs + cx - u
-    flow[..., 1] = fy * Q[..., 1] / Zs + cy - v
-    flow[~ok] = np.nan
-    return flow.astype(np.float32)
+    inv = 1.0 / np.where(ok, Z, 1.0)
+    flow = np.empty((H, W, 2), np.float32)
+    flow[..., 0] = np.where(ok, (fx * X + s * Y) * inv + cx - u, np.nan)
+    flow[..., 1] = np.where(ok, fy * Y * inv + cy - v, np.nan)
+    return flow
 
 
 def sequence_flow(depth: np.ndarray, K: np.ndarray, poses: np.ndarray) -> np.ndarray:
