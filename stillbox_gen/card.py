@@ -53,6 +53,16 @@ FIELDS = [  # (key in metadata.json["scenes"][i], meaning, unit)
               "re-render or ray-cast it", "m"),
 ]
 
+EXTRA_FIELDS = {  # output.outputs -> (file pattern, meaning), docs/format.md "Extra outputs"
+    "flow": ("Flow_<scene>_<frame>.npy", "forward optical flow to frame k+1, `(H, W, 2) "
+             "float32` pixels (du right, dv down), exact from depth and poses for the static "
+             "scene; one file per frame but the last"),
+    "normals": ("Normals_<scene>_<frame>.npy", "unit surface normals, `(H, W, 3) float32`, "
+                "the frame's camera frame (OpenCV axes), towards the camera; 0 = no surface"),
+    "instances": ("Instances_<scene>_<frame>.png", "16-bit PNG of instance ids: 0 = walls, "
+                  "i + 1 = primitive i of `scene`, 65535 = no surface"),
+}
+
 
 def split_counts(cfg: GeneratorConfig, out: Path) -> dict[int, dict[str, int]]:
     """Scenes per split at each resolution, from the split lists on disk."""
@@ -170,6 +180,7 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "<res>/<shard>/metadata.json       args {fov (degrees), resolution [W, H]}, scenes [...]",
         f"<res>/<shard>/RGB_<scene>_<frame>.{o.image_format}",
         f"<res>/<shard>/Depth_<scene>_<frame>.{o.depth_format}",
+        *(f"<res>/<shard>/{EXTRA_FIELDS[x][0]}" for x in o.outputs),
         "```",
         "",
         "`<scene>` (4 digits) is the scene's position in its shard's `metadata.json[\"scenes\"]`,"
@@ -190,6 +201,7 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "|---|---|---|",
     ]
     lines += [f"| `{k}` | {meaning} | {unit} |" for k, meaning, unit in FIELDS]
+    lines += [f"| `{x}` | file names: {EXTRA_FIELDS[x][1]} | - |" for x in o.outputs]
     lines += [
         "",
         "### Conventions",
