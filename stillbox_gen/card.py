@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from . import FORMAT_VERSION, __version__
+from . import __version__
 from .core.config import GeneratorConfig
 from .dataset import card_parts as parts
 from .dataset import index
@@ -52,6 +52,16 @@ FIELDS = [  # (key in metadata.json["scenes"][i], meaning, unit)
               "transform, texture id), the walls and the world-fixed lights, enough to "
               "re-render or ray-cast it", "m"),
 ]
+
+EXTRA_FIELDS = {  # output.outputs -> (file pattern, meaning), docs/format.md "Extra outputs"
+    "flow": ("Flow_<scene>_<frame>.npy", "forward optical flow to frame k+1, `(H, W, 2) "
+             "float32` pixels (du right, dv down), exact from depth and poses for the static "
+             "scene; one file per frame but the last"),
+    "normals": ("Normals_<scene>_<frame>.npy", "unit surface normals, `(H, W, 3) float32`, "
+                "the frame's camera frame (OpenCV axes), towards the camera; 0 = no surface"),
+    "instances": ("Instances_<scene>_<frame>.png", "16-bit PNG of instance ids: 0 = walls, "
+                  "i + 1 = primitive i of `scene`, 65535 = no surface"),
+}
 
 
 def split_counts(cfg: GeneratorConfig, out: Path) -> dict[int, dict[str, int]]:
@@ -170,6 +180,7 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "<res>/<shard>/metadata.json       args {fov (degrees), resolution [W, H]}, scenes [...]",
         f"<res>/<shard>/RGB_<scene>_<frame>.{o.image_format}",
         f"<res>/<shard>/Depth_<scene>_<frame>.{o.depth_format}",
+        *(f"<res>/<shard>/{EXTRA_FIELDS[x][0]}" for x in o.outputs),
         "```",
         "",
         "`<scene>` (4 digits) is the scene's position in its shard's `metadata.json[\"scenes\"]`,"
@@ -190,6 +201,7 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "|---|---|---|",
     ]
     lines += [f"| `{k}` | {meaning} | {unit} |" for k, meaning, unit in FIELDS]
+    lines += [f"| `{x}` | file names: {EXTRA_FIELDS[x][1]} | - |" for x in o.outputs]
     lines += [
         "",
         "### Conventions",
@@ -227,7 +239,8 @@ def card_text(cfg: GeneratorConfig, out: Path, command: str | None = None) -> st
         "",
         "## How it was made",
         "",
-        f"By stillbox {__version__} (format_version {FORMAT_VERSION}), seed {cfg.seed}, with:",
+        f"By stillbox {__version__} (format_version {index.format_version_of(cfg.to_dict())}), "
+        f"seed {cfg.seed}, with:",
         "",
         "```",
         parts.portable_command(command) if command
