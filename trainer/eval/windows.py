@@ -8,7 +8,10 @@ gives the depth and what its units correspond to; :func:`trainer.metrics.scaled_
 scores it under ``pose_scale`` (``output · |t_r_t^GT| / output_displacement``: D0 for
 DepthNet, PoseNet's ``|t_r_t|`` for a monocular network = "P") and ``gt_scale`` (per-image
 median). Results are accumulated per test scene (the group), so that
-:mod:`trainer.eval.bootstrap` can resample scenes.
+:mod:`trainer.eval.bootstrap` can resample scenes. With ``constant=True`` the per-image-median
+constant (every pixel of a target at that image's own median GT depth) is scored on the same
+pairs and pixels, as mode :data:`CONSTANT` under ``gt_scale``: the bar a study's rows must
+clear.
 """
 
 from __future__ import annotations
@@ -25,6 +28,9 @@ from ..geometry import gt_relative_poses
 from ..methods import EvalModels
 from ..metrics import SCALES, MetricAccumulator, scaled_metrics, window_pose_errors
 from .bootstrap import accumulator_ci
+
+#: the mode name of the per-image-median constant (``accs[CONSTANT, "gt_scale"]``)
+CONSTANT = "constant"
 
 
 @dataclass
@@ -59,12 +65,15 @@ class WindowEval:
 @torch.no_grad()
 def evaluate_windows(e: EvalModels, seqs, batch_size: int, device: torch.device,
                      max_pairs: int = 0, modes: tuple[str, ...] | None = None,
-                     workers: int = 0, frames: int | None = None) -> WindowEval:
+                     workers: int = 0, frames: int | None = None,
+                     constant: bool = False) -> WindowEval:
     """Score ``e`` on every window of ``seqs`` (a list of sequences, as
     :func:`trainer.data.streaming.sequence_windows` takes, or a ready windows dataset) in each
     of ``modes`` (default: all of ``e.modes``). ``max_pairs``: about this many (target,
     reference) pairs, windows spread evenly (0 = all). ``frames``: the window length of a
-    given dataset when it is not ``e.frames`` (a checkpoint with ``any_window``)."""
+    given dataset when it is not ``e.frames`` (a checkpoint with ``any_window``).
+    ``constant``: also score the per-image-median constant (``accs[CONSTANT, "gt_scale"]``)
+    on every scored pair, so it is weighted as the model's images are."""
     modes = tuple(e.modes if modes is None else modes)
     d = e.cfg.data
     ds = seqs if isinstance(seqs, torch.utils.data.Dataset) else sequence_windows(
@@ -75,6 +84,8 @@ def evaluate_windows(e: EvalModels, seqs, batch_size: int, device: torch.device,
         keep = torch.linspace(0, len(ds) - 1, max(1, max_pairs // len(refs))).round().long()
         ds = torch.utils.data.Subset(ds, sorted(set(keep.tolist())))
     out = WindowEval({(m, s): MetricAccumulator() for m in modes for s in SCALES})
+    if constant:
+        out.accs[CONSTANT, "gt_scale"] = MetricAccumulator()
     for batch in eval_loader(ds, batch_size, workers):
         batch = batch_to(batch, device)
         b = torch.arange(len(batch.tgt), device=device)
@@ -98,6 +109,10 @@ def evaluate_windows(e: EvalModels, seqs, batch_size: int, device: torch.device,
                                    d.max_depth, output_displacement=p.output_displacement)
                 for s in SCALES:
                     out.accs[mode, s].add(m[s], scenes)
+            if constant:  # ones rescaled by the GT median ratio = each image's median GT
+                c = scaled_metrics(torch.ones_like(gt, dtype=torch.float32), gt, disp,
+                                   d.nominal_displacement, d.max_depth, scales=("gt_scale",))
+                out.accs[CONSTANT, "gt_scale"].add(c["gt_scale"], scenes)
             out.pairs += len(tgt)
     return out
 

@@ -20,7 +20,7 @@ from stillbox_gen.core.config import GeneratorConfig
 
 from ..errors import ConfigError
 from ..eval.evaluate import load_for_eval
-from ..eval.windows import evaluate_windows
+from ..eval.windows import CONSTANT, evaluate_windows
 from ..methods import EvalModels
 from ..metrics import SCALES
 
@@ -99,6 +99,28 @@ def load_model(spec: str, device: torch.device, frame_shift: int | None) -> Stud
     return StudyModel(label, str(path), models, sha)
 
 
+def run_finished(last: Path, steps: int | None, time_budget_min: float) -> bool:
+    """Whether the run whose ``last.pt`` is ``last`` has trained its budget: ``steps`` steps
+    (None: no step cap) or ``time_budget_min`` minutes (0: none), as ``fit`` counts them (the
+    seconds trained are saved in ``last.pt``, across resumes)."""
+    from ..checkpoint import load_checkpoint
+
+    if not last.is_file():
+        return False
+    state = load_checkpoint(last)
+    if steps is not None and int(state["step"]) >= steps:
+        return True
+    seconds = float((state.get("extra") or {}).get("train_seconds", 0.0))
+    return time_budget_min > 0 and seconds >= time_budget_min * 60.0
+
+
+def budget_fit_flags(steps: int | None, time_budget_min: float) -> list[str]:
+    """The `fit` flags of a row's budget: ``--max-steps`` (when capped), ``--time-budget``
+    (when > 0)."""
+    return ([] if steps is None else ["--max-steps", str(steps)]) + (
+        ["--time-budget", f"{time_budget_min:g}"] if time_budget_min > 0 else [])
+
+
 # ----------------------------------------------------------------------------- evaluation
 
 
@@ -106,10 +128,12 @@ def evaluate_model(m: StudyModel, seqs, batch_size: int, device: torch.device,
                    max_pairs: int = 0) -> dict[str, Any]:
     """Metrics of one model on one level's sequences (by
     :func:`trainer.eval.windows.evaluate_windows`): ``{mode: {scale: metrics with ci95}}``
-    plus ``pairs`` and (with a pose network) ``posenet_rot_err_deg``."""
-    w = evaluate_windows(m.models, seqs, batch_size, device, max_pairs)
+    plus ``pairs``, ``constant`` (the per-image-median constant on the same pairs, with ci95)
+    and (with a pose network) ``posenet_rot_err_deg``."""
+    w = evaluate_windows(m.models, seqs, batch_size, device, max_pairs, constant=True)
     res: dict[str, Any] = {mode: {s: w.result(mode, s) for s in SCALES} for mode in m.modes}
     res["pairs"] = w.pairs
+    res["constant"] = w.result(CONSTANT, "gt_scale")
     pose = w.pose_errors_deg()
     if pose:
         res["posenet_rot_err_deg"] = pose["rot_err_deg"]

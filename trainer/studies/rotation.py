@@ -53,7 +53,15 @@ from ..errors import ConfigError
 from ..fit_args import build_fit_config
 from ..methods import DEFAULT_METHOD, METHODS
 from ..metrics import SCALES
-from .common import evaluate_model, generate, load_model, study_set_config
+from .budgets import add_budget_flag, resolve_budget
+from .common import (
+    budget_fit_flags,
+    evaluate_model,
+    generate,
+    load_model,
+    run_finished,
+    study_set_config,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -64,11 +72,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checkpoint to evaluate (repeatable); optional LABEL= names it")
     p.add_argument("--levels", default="0,0.1,0.3,1.0",
                    help="angular speeds, rad/s, comma-separated")
-    p.add_argument("--scenes", type=int, default=20, help="test scenes per level")
+    p.add_argument("--scenes", type=int, help="test scenes per level (budget)")
     p.add_argument("--out", required=True, help="study folder")
     p.add_argument("--preset", default="stillbox-rot", help="generator preset of the test sets")
-    p.add_argument("--resolution", type=int, default=64, help="square image size, px")
-    p.add_argument("--frames", type=int, help="frames per scene (default: the preset's)")
+    p.add_argument("--resolution", type=int, help="square image size, px (budget)")
+    p.add_argument("--frames", type=int, help="frames per scene (budget; 0: the preset's)")
     p.add_argument("--seed", type=int, default=1, help="test-set seed (same at every level)")
     p.add_argument("--frame-shift", type=int, help="supervised pair gap (default: the run's)")
     p.add_argument("--max-pairs", type=int, default=0,
@@ -80,9 +88,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help=argparse.SUPPRESS)
     p.add_argument("--train", action="store_true", help="also train one model per level")
     p.add_argument("--train-method", default=DEFAULT_METHOD, choices=sorted(METHODS))
-    p.add_argument("--train-scenes", type=int, default=100, help="training scenes per level")
+    p.add_argument("--train-scenes", type=int, help="training scenes per level (budget)")
     p.add_argument("--train-seed", type=int, default=0, help="training-set seed (!= --seed)")
-    p.add_argument("--max-steps", type=int, default=200, help="optimiser steps per trained model")
+    p.add_argument("--max-steps", type=int,
+                   help="optimiser steps per trained model (budget; a cap with a time budget)")
+    p.add_argument("--time-budget", type=float, dest="time_budget_min", metavar="MIN",
+                   help="minutes of training per trained model, fit --time-budget (budget; "
+                        "0 = by --max-steps)")
+    add_budget_flag(p, "rotation")
     p.add_argument("--fit-args", default="",
                    help="extra `fit` flags, e.g. \"--lr 1e-3 --workers 0\"")
     p.add_argument("--config", help="study_config.json of an earlier study: its settings are "
@@ -113,13 +126,18 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         a.levels = sorted({float(x) for x in str(a.levels).split(",") if x.strip()})
     except ValueError:
         raise ConfigError(f"--levels {a.levels!r}: expected numbers like 0,0.1,0.3") from None
+    raw = dict(vars(a))
+    resolve_budget(a, "rotation")
+    a.raw_args = raw  # what study_config.json saves: a rerun resolves the same budget again
     checks = [(len(a.levels) >= 1 and min(a.levels) >= 0 and all(map(math.isfinite, a.levels)),
                "--levels needs finite values >= 0"),
               (a.scenes >= 1 and a.train_scenes >= 1, "--scenes / --train-scenes must be >= 1"),
               (a.checkpoint or a.train, "give at least one --checkpoint, or --train"),
               (not a.train or a.train_seed != a.seed, "--train-seed must differ from --seed"),
-              (a.max_steps >= 1 and a.batch_size >= 1 and a.max_pairs >= 0,
-               "--max-steps, --batch-size >= 1, --max-pairs >= 0"),
+              ((a.max_steps is None or a.max_steps >= 1) and a.batch_size >= 1
+               and a.max_pairs >= 0, "--max-steps, --batch-size >= 1, --max-pairs >= 0"),
+              (a.time_budget_min >= 0 and (a.max_steps is not None or a.time_budget_min > 0),
+               "--time-budget must be >= 0, and > 0 unless --max-steps is given"),
               (a.frame_shift is None or a.frame_shift >= 1, "--frame-shift must be >= 1")]
     for ok, why in checks:
         if not ok:
@@ -149,15 +167,14 @@ def level_config(a: argparse.Namespace, level: float, seed: int, scenes: int,
 
 def train_level(a: argparse.Namespace, level: float, root: Path, run_dir: Path) -> Path:
     """Train (or reuse / resume) one model on ``root`` with ``fit``; returns its last.pt."""
-    from ..checkpoint import load_checkpoint
     from ..loop import fit
 
     last = run_dir / "last.pt"
     argv = ["--out", str(run_dir), "--data", str(root), "--method", a.train_method,
-            "--max-steps", str(a.max_steps), "--device", a.device,
+            *budget_fit_flags(a.max_steps, a.time_budget_min), "--device", a.device,
             *shlex.split(a.fit_args)]
     if last.is_file():
-        if int(load_checkpoint(last)["step"]) >= a.max_steps:
+        if run_finished(last, a.max_steps, a.time_budget_min):
             return last
         argv.append("--resume")
     cfg, run, resume = build_fit_config(argv)
@@ -204,7 +221,8 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
                                  "level": lv, "level_deg_s": math.degrees(lv), "scale": s,
                                  "pairs": res["pairs"], "pair_gap": m.models.gap,
                                  "posenet_rot_err_deg": res.get("posenet_rot_err_deg"),
-                                 **res[mode][s]})
+                                 "recipe": m.cfg.recipe, **res[mode][s],
+                                 "constant": res["constant"]})
     frames = test_cfgs[a.levels[0]].trajectory.num_frames
     setup = {
         "levels_rad_s": a.levels, "scenes": a.scenes, "seed": a.seed, "preset": a.preset,
@@ -218,10 +236,11 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
                          "seq_length": m.models.frames,
                          "train_level": trained.get(m.label)} for m in models],
         "train": {"method": a.train_method, "scenes": a.train_scenes, "seed": a.train_seed,
-                  "max_steps": a.max_steps, "fit_args": a.fit_args} if a.train else None,
+                  "max_steps": a.max_steps, "time_budget_min": a.time_budget_min,
+                  "fit_args": a.fit_args} if a.train else None,
+        "budget": a.budget_record,
     }
-    study_config = {"study": "rotation", "args": {k: v for k, v in vars(a).items()},
-                    "setup": setup,
+    study_config = {"study": "rotation", "args": dict(a.raw_args), "setup": setup,
                     "test_sets": {level_name(lv): c.to_dict() for lv, c in test_cfgs.items()}}
     study_config["args"]["checkpoint"] = list(a.checkpoint)
     (out / "study_config.json").write_text(json.dumps(study_config, indent=2) + "\n")

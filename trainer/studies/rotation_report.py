@@ -14,12 +14,16 @@ from typing import Any
 from ..eval.bootstrap import overlap_summary
 from ..eval.evaluate import write_json
 from ..metrics import METRIC_LABELS, METRIC_NAMES
-from .common import write_csv
+from .budgets import budget_line
+from .common import row_value, write_csv
+from .verdicts import interval_table, ordering_lines, ordering_records
 
 CSV_COLUMNS = ("checkpoint", "method", "train_level", "stabilization", "level", "level_deg_s",
                "scale", "pairs", "pair_gap", "images", "skipped_images", *METRIC_NAMES,
                "posenet_rot_err_deg", "scenes",
-               *(f"{k}_ci95_{e}" for k in METRIC_NAMES for e in ("lo", "hi")))
+               *(f"{k}_ci95_{e}" for k in METRIC_NAMES for e in ("lo", "hi")), "recipe",
+               *(f"constant_{k}{e}" for k in ("abs_rel", "rmse", "a1")
+                 for e in ("", "_ci95_lo", "_ci95_hi")))
 PLOT_FILE = "rotation_study.png"
 SCALE_TITLES = {"pose_scale": "pose scale (real displacement)",
                 "gt_scale": "GT scale (per-image median)"}
@@ -28,10 +32,57 @@ _STYLES = {"unstabilized": "-", "gt_stabilized": "--", "posenet_stabilized": ":"
 
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    results["orderings"] = ordering_records(orderings(rows))
     write_json(out / "results.json", results)
-    write_csv(out / "results.csv", rows, CSV_COLUMNS)
+    write_csv(out / "results.csv", rows, CSV_COLUMNS, _value)
     plot(out / PLOT_FILE, rows)
     (out / "report.md").write_text(report_markdown(results, rows))
+
+
+def _value(r: dict[str, Any], column: str) -> Any:
+    """A CSV cell: ``constant_<metric>[_ci95_lo|hi]`` from the row's constant, else as every
+    study."""
+    if column.startswith("constant_"):
+        return row_value(r.get("constant") or {}, column[len("constant_"):])
+    return row_value(r, column)
+
+
+#: the scale the orderings are judged under: the paper's protocol ("P", real displacement)
+ORDER_SCALE = "pose_scale"
+
+
+def orderings(rows) -> list[tuple[str, dict | None, dict | None]]:
+    """The claims the study tests, per checkpoint, under pose scale: stabilising the
+    reference by the GT rotation (and by PoseNet's) improves on the raw pair at every level
+    > 0 (the paper's argument for stabilisation), and the raw pair is worse at the fastest
+    level than at the slowest (rotation hurts depth from motion)."""
+    pick = {(r["checkpoint"], r["stabilization"], r["level"]): r for r in rows
+            if r["scale"] == ORDER_SCALE}
+    levels = sorted({r["level"] for r in rows})
+    out = []
+    for ck in dict.fromkeys(r["checkpoint"] for r in rows):
+        if (ck, "unstabilized", levels[0]) not in pick:
+            continue  # a single-frame network: no pair to stabilise
+        for mode, what in (("gt_stabilized", "GT"), ("posenet_stabilized", "PoseNet's")):
+            for lv in levels:
+                if lv > 0 and (ck, mode, lv) in pick:
+                    out.append((f"{ck}: stabilising by {what} rotation beats the raw pair at "
+                                f"{lv:g} rad/s", pick[ck, mode, lv],
+                                pick.get((ck, "unstabilized", lv))))
+        if len(levels) > 1:
+            out.append((f"{ck}: the raw pair is better at {levels[0]:g} than at "
+                        f"{levels[-1]:g} rad/s", pick.get((ck, "unstabilized", levels[0])),
+                        pick.get((ck, "unstabilized", levels[-1]))))
+    return out
+
+
+def _intervals(rows) -> list[str]:
+    out = []
+    for lv in sorted({r["level"] for r in rows}):
+        named = [(f"{r['checkpoint']} ({r['stabilization'].replace('_', ' ')})", r)
+                 for r in rows if r["scale"] == ORDER_SCALE and r["level"] == lv]
+        out += [f"At {lv:g} rad/s ({math.degrees(lv):.1f}°/s):", "", *interval_table(named), ""]
+    return out
 
 
 def _series(rows, scale: str):
@@ -129,7 +180,8 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
            "the ground-truth rotation; *posenet stabilized* = warped by PoseNet's rotation.",
            "- Scales: *pose scale* = DepthNet output × real displacement / 0.3 m (what a "
            "speedometer gives); *GT scale* = per-image median ratio (unrealistic, for "
-           "comparison). Metrics from `trainer.metrics`, no crop, no cap.", ""]
+           "comparison). Metrics from `trainer.metrics`, no crop, no cap.",
+           *([budget_line(s["budget"])] if s.get("budget") else []), ""]
     out += ["| checkpoint | method | pair gap (frames) | sha256 (first 12) | trained at |",
             "|---|---|---|---|---|"]
     for c in s["checkpoints"]:
@@ -139,8 +191,11 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
                    f"{c['sha256'][:12]} | {tl} |")
     if s.get("train"):
         t = s["train"]
+        steps = "no step cap" if t["max_steps"] is None else f"at most {t['max_steps']} steps"
+        minutes = (f", {t['time_budget_min']:g} min of training each"
+                   if t.get("time_budget_min") else "")
         out += ["", f"Trained models (`--train`): method {t['method']}, {t['scenes']} training "
-                f"scenes per level (seed {t['seed']}), {t['max_steps']} steps, fit args "
+                f"scenes per level (seed {t['seed']}), {steps}{minutes}, fit args "
                 f"`{t['fit_args'] or '(none)'}`."]
     out += ["", "## Results", "", f"![Abs Rel and δ<1.25 against rotation speed]({PLOT_FILE})", ""]
     for scale in ("pose_scale", "gt_scale"):
@@ -148,6 +203,15 @@ def report_markdown(results: dict[str, Any], rows: list[dict[str, Any]]) -> str:
                 *_table(rows, scale), "",
                 "Intervals: percentile bootstrap over the test scenes (1000 resamples, "
                 "`trainer.eval.bootstrap`).", "", *_overlaps(rows, scale)]
+    out += ["## Abs Rel, RMSE and δ<1.25 with 95 % intervals, against the constant "
+            "(pose scale)", "",
+            "Each row beside the per-image-median constant scored on the same pairs and "
+            "pixels; *beats the constant?* and the orderings below compare 95 % intervals "
+            "(bootstrap over test scenes): *holds* = disjoint and on the claimed side, *does "
+            "not hold* = disjoint the other way, *not separated* = they overlap.", "",
+            *_intervals(rows),
+            "## The orderings this study tests (pose scale)", "",
+            *ordering_lines(orderings(rows)), ""]
     rot = {(r["checkpoint"], r["level"]): r["posenet_rot_err_deg"] for r in rows
            if r.get("posenet_rot_err_deg") is not None}
     if rot:
