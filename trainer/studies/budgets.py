@@ -17,7 +17,9 @@ resolved values and which flags overrode them) in ``study_config.json`` and in i
   steps), for a GPU.
 
 ``time_budget_min`` 0 = trained by steps alone; with a time budget, ``steps`` is a cap (None:
-no cap, the budget ends the run).
+no cap, the budget ends the run). The two make one training length: a flag that gives one of
+them (``--steps N`` alone, as before budgets existed: exactly N steps; or ``--time-budget MIN``
+alone: MIN minutes, no step cap) turns the other off unless it is given too.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from typing import Any
 from ..errors import ConfigError
 
 BUDGET_NAMES = ("quick", "default", "paper")
+#: each study's step field: with ``time_budget_min`` one training length (module docstring)
+STEP_FIELD = {"compare": "steps", "rotation": "max_steps"}
 
 
 @dataclass(frozen=True)
@@ -75,7 +79,7 @@ class TransferBudget:
 
 BUDGETS: dict[str, dict[str, Any]] = {
     "compare": {
-        "quick": CompareBudget(train_scenes=6, test_scenes=2, resolution=32, frames=5, steps=2,
+        "quick": CompareBudget(train_scenes=6, test_scenes=2, resolution=32, frames=7, steps=2,
                                time_budget_min=0.0, batch_size=2),
         # 4 rows x 22 min of training + ~5 min of generation and scoring: ~95 min
         "default": CompareBudget(train_scenes=1000, test_scenes=50, resolution=64, frames=0,
@@ -131,22 +135,33 @@ def resolve_budget(a: argparse.Namespace, study: str) -> dict[str, Any]:
         raise ConfigError(f"study {study}: --budget {a.budget!r}: choose from "
                           f"{', '.join(table)}")
     chosen = table[a.budget]
-    overridden = []
+    overridden = [n for n in budget_fields(study) if getattr(a, n, None) is not None]
+    derived = {}
+    steps = STEP_FIELD.get(study)
+    if steps and (steps in overridden) != ("time_budget_min" in overridden):
+        # one limit given: the training length is that limit alone (the other turned off)
+        other, off = ("time_budget_min", 0.0) if steps in overridden else (steps, None)
+        setattr(a, other, off)
+        derived[other] = off
     for name in budget_fields(study):
-        given = getattr(a, name, None)
-        if given is None:
+        if name not in overridden and name not in derived:
             setattr(a, name, getattr(chosen, name))
-        else:
-            overridden.append(name)
     record = {"name": a.budget, "values": {n: getattr(a, n) for n in budget_fields(study)},
-              "overridden": overridden}
+              "overridden": overridden, "derived": derived}
     a.budget_record = record
     return record
+
+
+def flag_name(field: str) -> str:
+    """A budget field's flag: ``time_budget_min`` -> ``--time-budget``."""
+    return "--time-budget" if field == "time_budget_min" else f"--{field.replace('_', '-')}"
 
 
 def budget_line(record: dict[str, Any]) -> str:
     """One Markdown line naming the budget, its values and the overriding flags."""
     vals = ", ".join(f"{k} {'(none)' if v is None else v}" for k, v in record["values"].items())
-    over = ", ".join(f"--{k.replace('_', '-')}" for k in record["overridden"]) or "none"
+    over = ", ".join(flag_name(k) for k in record["overridden"]) or "none"
+    off = "".join(f" ({k} turned off by the other training limit)"
+                  for k in record.get("derived", {}))
     return (f"- Budget `{record['name']}` (trainer.studies.budgets): {vals}; overridden by "
-            f"flags: {over}.")
+            f"flags: {over}{off}.")

@@ -43,7 +43,8 @@ from ..errors import ConfigError
 from ..eval.evaluate import load_for_eval, write_json
 from ..fit_args import build_fit_config
 from ..metrics import SCALES
-from .common import generate, study_set_config
+from .budgets import add_budget_flag, resolve_budget
+from .common import budget_fit_flags, generate, run_finished, study_set_config
 
 
 @dataclass(frozen=True)
@@ -99,14 +100,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--test-data", help="test resolution root (default: generated)")
     p.add_argument("--test-split", default="test", help="split of --test-data to test on")
     p.add_argument("--preset", default="stillbox-rot", help="generator preset of generated sets")
-    p.add_argument("--train-scenes", type=int, default=200)
-    p.add_argument("--test-scenes", type=int, default=20)
+    p.add_argument("--train-scenes", type=int, help="generated training scenes (budget)")
+    p.add_argument("--test-scenes", type=int, help="generated test scenes (budget)")
     p.add_argument("--seed", type=int, default=0, help="training-set seed")
     p.add_argument("--test-seed", type=int, default=1, help="test-set seed (!= --seed)")
-    p.add_argument("--resolution", type=int, default=64, help="square image size, px")
-    p.add_argument("--frames", type=int, help="frames per generated scene (default: preset's)")
-    p.add_argument("--steps", type=int, default=1000, help="optimiser steps per row (budget)")
-    p.add_argument("--batch-size", type=int, default=8, help="training batch (budget)")
+    p.add_argument("--resolution", type=int, help="square image size, px (budget)")
+    p.add_argument("--frames", type=int,
+                   help="frames per generated scene (budget; 0: the preset's)")
+    p.add_argument("--steps", type=int,
+                   help="optimiser steps per row (budget; a cap with a time budget)")
+    p.add_argument("--time-budget", type=float, dest="time_budget_min", metavar="MIN",
+                   help="minutes of training per row, fit --time-budget (budget; 0 = by "
+                        "--steps)")
+    p.add_argument("--batch-size", type=int, help="training batch (budget)")
+    add_budget_flag(p, "compare")
     p.add_argument("--frame-gap", type=int, default=3,
                    help="G: supervised pair gap, photometric window step, test window step")
     p.add_argument("--seq-length", type=int, default=3, choices=(3, 5),
@@ -123,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     a = build_parser().parse_args(argv)
+    resolve_budget(a, "compare")
     a.rows = [r.strip() for r in str(a.rows).split(",") if r.strip()]
     bad = [r for r in a.rows if r not in ROWS]
     if bad or not a.rows or len(set(a.rows)) != len(a.rows):
@@ -142,8 +150,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     check_extra_fit_args(a.fit_args, tuple(sorted({ROWS[r].method for r in a.rows
                                                    if r not in given})),
                          "study compare: --fit-args")
-    checks = [(a.steps >= 1 and a.batch_size >= 1 and a.eval_batch_size >= 1,
+    checks = [((a.steps is None or a.steps >= 1) and a.batch_size >= 1
+               and a.eval_batch_size >= 1,
                "--steps, --batch-size, --eval-batch-size must be >= 1"),
+              (a.time_budget_min >= 0 and (a.steps is not None or a.time_budget_min > 0),
+               "--time-budget must be >= 0, and > 0 unless --steps is given"),
               (a.train_scenes >= 2 and a.test_scenes >= 1,
                "--train-scenes must be >= 2, --test-scenes >= 1"),
               (a.test_seed != a.seed, "--test-seed must differ from --seed"),
@@ -192,13 +203,12 @@ def fit_argv(a: argparse.Namespace, key: str, train: Path, run: Path) -> list[st
     gap = [row.gap_flag, str(a.frame_gap)] + (["--seq-length", str(a.seq_length)]
                                               if row.windows else [])
     return ["--out", str(run), "--data", str(train), "--method", row.method,
-            "--max-steps", str(a.steps), "--batch-size", str(a.batch_size),
+            *budget_fit_flags(a.steps, a.time_budget_min), "--batch-size", str(a.batch_size),
             "--device", a.device, *gap, *row.fit_args, *shlex.split(a.fit_args)]
 
 
 def train_row(a: argparse.Namespace, key: str, train: Path, out: Path) -> Path:
     """Train (or reuse a finished / resume an unfinished) row run; returns its last.pt."""
-    from ..checkpoint import load_checkpoint
     from ..loop import fit
 
     run = out / "runs" / key
@@ -209,7 +219,7 @@ def train_row(a: argparse.Namespace, key: str, train: Path, out: Path) -> Path:
         if saved != argv:
             raise ConfigError(f"study compare: {run} was trained with other settings "
                               f"({shlex.join(saved)}); choose another --out")
-        if last.is_file() and int(load_checkpoint(last)["step"]) >= a.steps:
+        if run_finished(last, a.steps, a.time_budget_min):
             return last
         if last.is_file():
             argv = argv + ["--resume"]
@@ -254,14 +264,14 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
     """Both scales (with intervals) of one row's checkpoint on the test windows; cached in
     ``OUT/eval/<row>.json``."""
     from ..data.streaming import sequence_windows
-    from ..eval.windows import evaluate_windows
+    from ..eval.windows import CONSTANT, evaluate_windows
 
     m = load_row(a, key, ckpt, device)
     root = open_resolution_root(test)
     ident = {"sha256": _sha256(ckpt), "test": str(test.resolve()), "split": split,
              "test_scenes": _scenes_hash(root, split),
              "windows": [a.seq_length, a.frame_gap], "max_pairs": a.max_pairs,
-             "mode": m.modes[0]}
+             "mode": m.modes[0], "constant": True}
     cache = out / "eval" / f"{key}.json"
     if cache.is_file():
         saved = json.loads(cache.read_text())
@@ -271,10 +281,11 @@ def evaluate_row(a: argparse.Namespace, key: str, ckpt: Path, test: Path, split:
     ds = sequence_windows(seqs, a.seq_length, a.frame_gap, with_depth=True,
                           image_size=m.image_size)
     w = evaluate_windows(m, ds, a.eval_batch_size, device, a.max_pairs, modes=(m.modes[0],),
-                         frames=a.seq_length)
+                         frames=a.seq_length, constant=True)
     res = {"checkpoint": str(ckpt), "sha256": ident["sha256"], "method": m.cfg.method,
            "recipe": m.cfg.recipe, "mode": m.modes[0], "pairs": w.pairs, **w.pose_errors_deg(),
-           **{s: w.result(m.modes[0], s) for s in SCALES}}
+           **{s: w.result(m.modes[0], s) for s in SCALES},
+           "constant": w.result(CONSTANT, "gt_scale")}
     cache.parent.mkdir(parents=True, exist_ok=True)
     write_json(cache, {"ident": ident, "result": res})
     return res
@@ -308,8 +319,10 @@ def run_compare(a: argparse.Namespace) -> dict[str, Any]:
                          "recipe": e.get("recipe", ""),
                          "mode": e["mode"], "pairs": e["pairs"],
                          "posenet_rot_err_deg": e.get("rot_err_deg"), **e[scale],
-                         "paper": PAPER.get((key, tag))})
-    budget = {"steps": a.steps, "batch_size": a.batch_size, "resolution": a.resolution,
+                         "constant": e["constant"], "paper": PAPER.get((key, tag))})
+    budget = {"name": a.budget, "record": a.budget_record, "steps": a.steps,
+              "time_budget_min": a.time_budget_min, "batch_size": a.batch_size,
+              "resolution": a.resolution,
               "frame_gap": a.frame_gap, "seq_length": a.seq_length, "fit_args": a.fit_args,
               "fit": {k: fit_argv(a, k, train, out / "runs" / k) for k in a.rows
                       if k not in a.given and train is not None}}
