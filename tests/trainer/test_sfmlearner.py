@@ -236,6 +236,15 @@ def test_study_compare_tiny_budget_writes_everything_and_reuses_runs(box_root, t
     for text in ("| Zhou et al. | GT | – | ours |", "| Zhou et al. | GT | – | paper | 0.5005",
                  "1 optimiser steps, batch 2", "intervals", "compare.png"):
         assert text in md, text
+    # --steps alone: exactly that many steps (the default budget's time limit turned off),
+    # recorded; every row beside its constant; the paper's orderings judged
+    cfg = json.loads((out / "study_config.json").read_text())["setup"]["budget"]
+    assert cfg["record"]["name"] == "default" and cfg["time_budget_min"] == 0.0
+    assert "steps" in cfg["record"]["overridden"] and "--time-budget" not in " ".join(
+        cfg["fit"]["sfmlearner"])
+    assert all(float(r["constant_abs_rel"]) > 0 for r in rows) and rows[2]["recipe"]
+    assert "beats the constant?" in md and "the unsupervised method beats Zhou et al. (P " \
+        "scale): not tested" in md and "GT scale than with P scale: Abs Rel **" in md
     last = out / "runs" / "sfmlearner" / "last.pt"
     assert torch.load(last, weights_only=True)["step"] == 1
     stamps = [p.stat().st_mtime_ns for p in (last, out / "eval" / "sfmlearner.json")]

@@ -77,6 +77,21 @@ def test_tables_plot_and_report_cover_every_level_and_method(study):
         assert text in md, text
     cfg = json.loads((study / "study_config.json").read_text())
     assert sorted(cfg["test_sets"]) == ["w0", "w0.3", "w1"]
+    # the budget: default, with the flags given recorded as overriding it
+    budget = cfg["setup"]["budget"]
+    assert budget["name"] == "default" and {"scenes", "resolution", "frames"} <= set(
+        budget["overridden"]) and budget["values"]["scenes"] == 2
+    assert "Budget `default`" in md
+    # every row beside its constant (same pairs), the orderings judged by the intervals
+    assert all(float(r["constant_abs_rel"]) > 0 and r["recipe"] is not None for r in rows)
+    # sup's pairs and unsup's windows are other pixels: two constants at each of 3 levels
+    assert "beats the constant?" in md and md.count("*constant (each image's median GT") == 6
+    claims = [o["claim"] for o in res["orderings"]]
+    assert "sup: stabilising by GT rotation beats the raw pair at 1 rad/s" in claims
+    assert "unsup: stabilising by PoseNet's rotation beats the raw pair at 0.3 rad/s" in claims
+    assert "sup: the raw pair is better at 0 than at 1 rad/s" in claims
+    assert all(set(o["verdicts"].values()) <= {"holds", "does not hold", "not separated"}
+               for o in res["orderings"])
     assert cfg["test_sets"]["w0.3"]["trajectory"]["angular_speed"] == 0.3
 
 

@@ -198,15 +198,17 @@ def test_depthnet_lr_scale_makes_two_groups():
 
 def test_transfer_study_writes_everything_and_reuses_finished_runs(tmp_path, monkeypatch):
     from trainer import loop
-    from trainer.studies import transfer
+    from trainer.studies import transfer, transfer_report
 
-    argv = ["--out", str(tmp_path / "s"), "--renderer", "fake", "--source-scenes", "6",
-            "--target-scenes", "10", "--frames", "4", "--source-resolution", "32",
-            "--target-resolution", "32", "--pretrain-steps", "1", "--steps", "2",
-            "--eval-every", "2", "--batch-size", "2", "--finetune-args",
-            "--freeze-bn --warmup-posenet 1"]
+    # the quick budget: 6 source / 10 target scenes of 4 frames at 32 px, 1 pretraining step,
+    # 2 steps per row, curve every 2, batch 2
+    argv = ["--out", str(tmp_path / "s"), "--renderer", "fake", "--budget", "quick",
+            "--finetune-args", "--freeze-bn --warmup-posenet 1"]
     res = transfer.run_study(transfer.parse_args(argv))
     out = tmp_path / "s"
+    assert res["setup"]["budget"]["name"] == "quick" and res["setup"]["steps"] == 2
+    saved = json.loads((out / "study_config.json").read_text())["args"]
+    assert saved["budget"] == "quick" and saved["source_scenes"] == 6
     for f in ("study_config.json", "results.json", "results.csv", "report.md",
               "transfer_curves.png"):
         assert (out / f).stat().st_size > 0, f
@@ -228,6 +230,35 @@ def test_transfer_study_writes_everything_and_reuses_finished_runs(tmp_path, mon
         assert lo - 1e-9 <= r["abs_rel"] <= hi + 1e-9
     for n in ("s_t", "t_o"):  # every trained row ran the same budget
         assert load_checkpoint(out / "runs" / n / "last.pt")["step"] == 2
+    # every row names its checkpoint's recipe, in results.csv and in the report's tables
+    recipes = {n: load_checkpoint(out / "runs" / ("pretrain" if n == "source_only" else n) /
+                                  "last.pt")["config"]["recipe"] for n in res["per_scene"]}
+    assert all(recipes.values())
+    with open(out / "results.csv", newline="") as f:
+        import csv
+
+        table = list(csv.DictReader(f))
+    assert all(r["recipe"] == recipes[r["row"]] for r in table)
+    assert f"| S (D+O) → T (O) | {recipes['s_t_o']} | IMU (GT) |" in report
+    # the constant beside each row, and the intervals over scenes (not images): the 95 %
+    # interval of the constant, from the per-image-median constant of each row's pairs
+    for r in res["rows"]:
+        c = r["constant"]
+        assert c["images"] == r["images"] and c["ci95"]["abs_rel"][0] <= c["abs_rel"]
+        line = next(t for t in table if (t["row"], t["stabilization"], t["scale"]) ==
+                    (r["row"], r["stabilization"], r["scale"]))
+        assert float(line["constant_abs_rel"]) == c["abs_rel"]
+        assert float(line["constant_abs_rel_ci95_hi"]) == c["ci95"]["abs_rel"][1]
+    assert "beats the constant?" in report and "*constant (each image's median GT depth)*" \
+        in report
+    # one ordering line per claim and scale, each judged on the three metrics
+    assert len(res["orderings"]) == 2 * len(transfer_report.ORDERINGS)
+    assert all(set(o["verdicts"]) == {"abs_rel", "rmse", "a1"} for o in res["orderings"])
+    # the row's interval is a bootstrap over the test scenes: within the per-scene extremes
+    t = next(r for r in res["rows"] if r["row"] == "t" and r["scale"] == "gt_scale")
+    scene_means = [p["posenet_stabilized"]["gt_scale"]["abs_rel"] for p in res["per_scene"]["t"]]
+    lo, hi = t["ci95"]["abs_rel"]
+    assert min(scene_means) - 1e-9 <= lo <= hi <= max(scene_means) + 1e-9
 
     def no_training(*a, **k):
         raise AssertionError("a finished run was trained again")

@@ -51,6 +51,7 @@ from stillbox_gen.dataset.index import open_resolution_root
 from stillbox_gen.factories import RENDERER_CHOICES
 
 from ..errors import ConfigError
+from .budgets import add_budget_flag, resolve_budget
 from .transfer_data import (
     generate,
     make_footage,
@@ -95,13 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="study folder")
     add = p.add_argument
     add("--source-preset", default="stillbox-rot", help="generator preset of the source S")
-    add("--source-scenes", type=int, default=60)
-    add("--source-resolution", type=int, default=64)
+    add("--source-scenes", type=int, help="source scenes (budget)")
+    add("--source-resolution", type=int, help="source image size, px (budget)")
     add("--source-seed", type=int, default=0)
-    add("--target-scenes", type=int, default=40, help="target scenes (train/val/test)")
+    add("--target-scenes", type=int, help="target scenes, train/val/test (budget)")
     add("--target-split", type=float, nargs=3, default=(0.6, 0.1, 0.3),
         metavar=("TRAIN", "VAL", "TEST"), help="target split fractions")
-    add("--target-resolution", type=int, default=48)
+    add("--target-resolution", type=int, help="target image size, px (budget)")
     add("--target-fov", type=float, default=60.0, help="target horizontal FOV, degrees")
     add("--target-max-heading", type=float, default=20.0,
         help="largest angle, degrees, between the target's motion and its optical axis")
@@ -112,11 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
     add("--target-textures", help="texture folder of the target (default: procedural "
         "patterns of seeds the source never uses, written to OUT/target_textures)")
     add("--target-seed", type=int, default=7)
-    add("--frames", type=int, default=10, help="frames per scene (source and target)")
-    add("--pretrain-steps", type=int, default=300)
-    add("--steps", type=int, default=200, help="steps of every fine-tune / scratch row")
-    add("--eval-every", type=int, default=50, help="validation-curve period, steps")
-    add("--batch-size", type=int, default=8)
+    add("--frames", type=int, help="frames per scene, source and target (budget)")
+    add("--pretrain-steps", type=int, help="D+O pretraining steps (budget)")
+    add("--steps", type=int, help="steps of every fine-tune / scratch row (budget)")
+    add("--eval-every", type=int, help="validation-curve period, steps (budget)")
+    add("--batch-size", type=int, help="training batch (budget)")
+    add_budget_flag(p, "transfer")
     add("--threads", type=int, default=1, help="torch threads (training and scoring)")
     add("--device", default="cpu")
     add("--fit-args", default="", help="extra `fit` flags for every training")
@@ -128,12 +130,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# Settings that do not change results (a rerun may change them freely).
-_FREE = ("out", "threads", "device", "gen_workers")
+# Settings that do not change results (a rerun may change them freely); the budget's name and
+# record neither: the values it resolved to are compared one by one.
+_FREE = ("out", "threads", "device", "gen_workers", "budget", "budget_record")
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
     a = build_parser().parse_args(argv)
+    resolve_budget(a, "transfer")
     checks = [
         (min(a.source_scenes, a.target_scenes) >= 3, "--source-scenes / --target-scenes >= 3"),
         (min(a.pretrain_steps, a.steps, a.eval_every, a.batch_size) >= 1,
@@ -194,28 +198,32 @@ def row_fit_args(a: argparse.Namespace, row: Row, footage: Path, pretrained: Pat
 
 
 #: test_scores.json layout; a cache of another version is recomputed, never misread
-SCORES_VERSION = 2
+#: (3: the checkpoint's recipe and the per-image-median constant on the same pairs)
+SCORES_VERSION = 3
 
 
 def score(spec: str, seqs, a: argparse.Namespace, modes: tuple[str, ...]) -> dict[str, Any]:
     """Metrics of checkpoint ``LABEL=PATH`` on the test sequences ``seqs``, in one pass
     (:func:`trainer.eval.windows.evaluate_windows`, images grouped by scene):
-    ``{"version", "sha256", "pairs", "posenet_rot_err_deg", "aggregate": {mode: {scale: m}},
-    "per_scene": [{"scene": "shard/position", mode: {scale: m}}, ...]}``. ``aggregate`` is
-    the mean over every image with ``ci95`` (a bootstrap over the test scenes,
-    :func:`trainer.eval.bootstrap.accumulator_ci`) and ``scenes``."""
+    ``{"version", "sha256", "recipe", "pairs", "posenet_rot_err_deg", "aggregate": {mode:
+    {scale: m}}, "constant": m, "per_scene": [{"scene": "shard/position", mode: {scale: m}},
+    ...]}``. ``aggregate`` is the mean over every image with ``ci95`` (a bootstrap over the
+    test scenes, :func:`trainer.eval.bootstrap.accumulator_ci`) and ``scenes``; ``constant``
+    the per-image-median constant on the same pairs and pixels, the same way."""
     from ..device import resolve_device
-    from ..eval.windows import evaluate_windows
+    from ..eval.windows import CONSTANT, evaluate_windows
     from ..metrics import SCALES
     from .common import load_model
 
     device = resolve_device(a.device)
     m = load_model(spec, device, None)
-    w = evaluate_windows(m.models, seqs, a.batch_size, device, modes=tuple(modes))
+    w = evaluate_windows(m.models, seqs, a.batch_size, device, modes=tuple(modes),
+                         constant=True)
     per_scene = [{"scene": f"{q.shard}/{q.position}",
                   **{mode: {s: w.accs[mode, s].result(g) for s in SCALES} for mode in modes}}
                  for g, q in enumerate(seqs)]  # group g = the g-th sequence given
-    return {"version": SCORES_VERSION, "sha256": m.sha256, "pairs": w.pairs,
+    return {"version": SCORES_VERSION, "sha256": m.sha256, "recipe": m.cfg.recipe,
+            "pairs": w.pairs, "constant": w.result(CONSTANT, "gt_scale"),
             "posenet_rot_err_deg": w.pose_errors_deg().get("rot_err_deg"),
             "aggregate": {mode: {s: w.result(mode, s) for s in SCALES} for mode in modes},
             "per_scene": per_scene}
@@ -337,14 +345,15 @@ def run_study(a: argparse.Namespace) -> dict[str, Any]:
         scores[row.name] = cached_score(run / "test_scores.json", f"{row.name}={ckpt}", test, a,
                                         row.modes)
     csv_rows = [{"row": r.name, "pretrain": r.pretrain, "finetune": r.finetune,
-                 "stabilization": mode, "scale": s,
-                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s]}
+                 "stabilization": mode, "scale": s, "recipe": scores[r.name]["recipe"],
+                 "steps": a.steps if r.trains else 0, **scores[r.name]["aggregate"][mode][s],
+                 "constant": scores[r.name]["constant"]}
                 for r in ROWS for mode in r.modes for s in SCALES]
     results = {
         "setup": {"args": args, "pretrain_steps": a.pretrain_steps, "steps": a.steps,
                   "source_root": str(src_root), "target_root": str(tgt_root),
                   "target_footage": str(footage), "test_scenes": len(test),
-                  "val_scenes": len(val),
+                  "val_scenes": len(val), "budget": a.budget_record,
                   "rows": {r.name: {"pretrain": r.pretrain, "finetune": r.finetune,
                                     "modes": list(r.modes)} for r in ROWS}},
         "rows": csv_rows,

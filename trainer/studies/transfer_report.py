@@ -2,23 +2,28 @@
 ``results.csv``, ``report.md`` (a table laid out like the KITTI table of Pinard et al. 2018:
 one line per training, pretraining -> fine-tuning, Abs Rel .. δ < 1.25³, GT-median scale and
 then pose scale) and ``transfer_curves.png`` (target validation Abs Rel vs fine-tune step of the
-fine-tune and scratch rows). The orderings the paper reports are checked on the numbers and
-stated as they come out."""
+fine-tune and scratch rows). Every row names its checkpoint's training recipe, sits beside
+the per-image-median constant with Abs Rel, RMSE and δ<1.25 intervals, and the orderings the
+paper reports are judged by those intervals (:mod:`trainer.studies.verdicts`)."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any
 
 from ..eval.evaluate import write_json
-from .common import write_csv
+from .budgets import budget_line
+from .common import row_value, write_csv
+from .verdicts import interval_table, ordering_lines, ordering_records
 
 PLOT_FILE = "transfer_curves.png"
 COLUMNS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3")
 HEADERS = ("Abs Rel", "Sq Rel", "RMSE", "RMSE log", "δ<1.25", "δ<1.25²", "δ<1.25³")
-CSV_COLUMNS = ("row", "pretrain", "finetune", "stabilization", "scale", "steps", "images",
-               *COLUMNS, "mae", "abs_rel_ci95_lo", "abs_rel_ci95_hi")
+CSV_COLUMNS = ("row", "pretrain", "finetune", "recipe", "stabilization", "scale", "steps",
+               "images", "scenes", *COLUMNS, "mae",
+               *(f"{k}_ci95_{e}" for k in ("abs_rel", "rmse", "a1") for e in ("lo", "hi")),
+               *(f"constant_{k}{e}" for k in ("abs_rel", "rmse", "a1")
+                 for e in ("", "_ci95_lo", "_ci95_hi")))
 SCALE_TITLES = {"gt_scale": "GT median scale (the paper's protocol)",
                 "pose_scale": "pose scale (d / D0 from the real displacement)"}
 MODE_NAMES = {"posenet_stabilized": "PoseNet", "gt_stabilized": "IMU (GT)"}
@@ -31,34 +36,35 @@ ORDERINGS = (("S → T (–) better than T from scratch (–)", "s_t", "t"),
 
 
 def write_outputs(out: Path, results: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    results["orderings"] = [{**rec, "scale": scale} for scale in SCALE_TITLES
+                            for rec in ordering_records(orderings(rows, scale))]
     write_json(out / "results.json", results)
-    write_csv(out / "results.csv", rows, CSV_COLUMNS)
+    write_csv(out / "results.csv", rows, CSV_COLUMNS, _value)
     plot(out / PLOT_FILE, results)
     (out / "report.md").write_text(report_markdown(results, rows))
 
 
-def _main_value(rows, name: str, scale: str) -> float:
-    """Abs Rel of row ``name`` in its deployed mode (source-only: PoseNet, as s_t)."""
+def _value(r: dict[str, Any], column: str) -> Any:
+    """A CSV cell: ``constant_<metric>[_ci95_lo|hi]`` from the row's constant, else as every
+    study."""
+    if column.startswith("constant_"):
+        return row_value(r.get("constant") or {}, column[len("constant_"):])
+    return row_value(r, column)
+
+
+def main_row(rows, name: str, scale: str) -> dict[str, Any] | None:
+    """Row ``name`` under ``scale`` in its deployed mode (source-only: PoseNet, as s_t)."""
     for r in rows:
         if r["row"] == name and r["scale"] == scale and (
                 name != "source_only" or r["stabilization"] == "posenet_stabilized"):
-            return r["abs_rel"]
-    return float("nan")
+            return r
+    return None
 
 
-def orderings(rows) -> list[dict[str, Any]]:
-    """Each paper ordering with both Abs Rel values per scale and whether it holds."""
-    out = []
-    for claim, better, worse in ORDERINGS:
-        for scale in SCALE_TITLES:
-            b, w = _main_value(rows, better, scale), _main_value(rows, worse, scale)
-            cb, cw = _main_ci(rows, better, scale), _main_ci(rows, worse, scale)
-            out.append({"claim": claim, "scale": scale, "better": better, "worse": worse,
-                        "abs_rel_better": b, "abs_rel_worse": w,
-                        "holds": bool(math.isfinite(b) and math.isfinite(w) and b < w),
-                        "intervals_overlap": (None if not (cb and cw) else
-                                              bool(cb[0] <= cw[1] and cw[0] <= cb[1]))})
-    return out
+def orderings(rows, scale: str) -> list[tuple[str, dict | None, dict | None]]:
+    """:data:`ORDERINGS` under ``scale`` with the study's rows (deployed modes)."""
+    return [(claim, main_row(rows, better, scale), main_row(rows, worse, scale))
+            for claim, better, worse in ORDERINGS]
 
 
 def _cell(r: dict[str, Any], c: str) -> str:
@@ -66,22 +72,19 @@ def _cell(r: dict[str, Any], c: str) -> str:
     return f"{r[c]:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]" if ci else f"{r[c]:.3f}"
 
 
-def _main_ci(rows, name: str, scale: str) -> list[float] | None:
-    for r in rows:
-        if r["row"] == name and r["scale"] == scale and (
-                name != "source_only" or r["stabilization"] == "posenet_stabilized"):
-            return (r.get("ci95") or {}).get("abs_rel")
-    return None
+def _name(r: dict[str, Any]) -> str:
+    return (f"{r['pretrain']} → {r['finetune']}, "
+            f"{MODE_NAMES.get(r['stabilization'], r['stabilization'])}")
 
 
 def table_markdown(rows, scale: str) -> str:
-    lines = ["| Pretraining → fine-tuning | Rotation at test | " + " | ".join(HEADERS) + " |",
-             "|---|---|" + "---|" * len(HEADERS)]
+    lines = ["| Pretraining → fine-tuning | Recipe | Rotation at test | " + " | ".join(HEADERS)
+             + " |", "|---|---|---|" + "---|" * len(HEADERS)]
     for r in rows:
         if r["scale"] != scale:
             continue
         vals = " | ".join(_cell(r, c) for c in COLUMNS)
-        lines.append(f"| {r['pretrain']} → {r['finetune']} | "
+        lines.append(f"| {r['pretrain']} → {r['finetune']} | {r.get('recipe') or '(none)'} | "
                      f"{MODE_NAMES.get(r['stabilization'], r['stabilization'])} | {vals} |")
     return "\n".join(lines)
 
@@ -105,19 +108,25 @@ def report_markdown(results: dict[str, Any], rows) -> str:
         f"fine-tune flags `{a['finetune_args']}`; extra fit flags `{a['fit_args']}`.",
         f"- Scored on {s['test_scenes']} held-out target test scenes (3-frame windows, both "
         "non-middle frames as the reference). *Rotation at test*: what stabilises DepthNet's "
-        "input — PoseNet's rotation (no orientation) or the IMU's (O rows).", ""]
+        "input — PoseNet's rotation (no orientation) or the IMU's (O rows).",
+        "- Recipe: each row's training recipe (trainer.recipes, from its checkpoint's config; "
+        "a fine-tune row also carries the fine-tune flags above).",
+        *([budget_line(s["budget"])] if s.get("budget") else []), ""]
     for scale, title in SCALE_TITLES.items():
         parts += [f"## {title}", "", table_markdown(rows, scale), ""]
-    parts += ["## The paper's orderings at this budget (Abs Rel)", "",
-              "| Ordering | Scale | Better? | Abs Rel (first) | Abs Rel (second) "
-              "| 95 % intervals |",
-              "|---|---|---|---|---|---|"]
-    for o in orderings(rows):
-        ov = {None: "–", True: "overlap (not resolved)", False: "do not overlap"}[
-            o["intervals_overlap"]]
-        parts.append(f"| {o['claim']} | {o['scale']} | {'holds' if o['holds'] else 'does not hold'}"
-                     f" | {o['abs_rel_better']:.3f} | {o['abs_rel_worse']:.3f} | {ov} |")
-    parts += ["", f"![validation curves]({PLOT_FILE})", ""]
+    parts += ["## Against the constant, with 95 % intervals", "",
+              "Each row beside the per-image-median constant scored on the same pairs and "
+              "pixels. *Beats the constant?* and the orderings compare 95 % intervals "
+              "(bootstrap over the target test scenes): *holds* = disjoint and on the claimed "
+              "side, *does not hold* = disjoint the other way, *not separated* = they "
+              "overlap.", ""]
+    for scale, title in SCALE_TITLES.items():
+        parts += [f"### {title}", "",
+                  *interval_table([(_name(r), r) for r in rows if r["scale"] == scale]), ""]
+    parts += ["## The paper's orderings at this budget (95 % intervals)", ""]
+    for scale, title in SCALE_TITLES.items():
+        parts += [f"{title}:", "", *ordering_lines(orderings(rows, scale)), ""]
+    parts += [f"![validation curves]({PLOT_FILE})", ""]
     return "\n".join(parts)
 
 
