@@ -208,5 +208,6 @@ def test_interval_table_lists_each_constant_once():
     assert lines[2].startswith("| a | 0.250 [0.200, 0.300] | 8.000 [7.000, 9.000] |")
     assert "Abs Rel holds, RMSE holds, δ<1.25 holds" in lines[2]
     assert "Abs Rel not separated" in lines[3] and "δ<1.25 does not hold" in lines[3]
-    assert lines[5].startswith("| *constant (each image's median GT depth) #1* | 1.300 ")
-    assert lines[6].startswith("| *constant (each image's median GT depth) #2* | 1.050 ")
+    assert lines[3].endswith("(vs pair set 1) |") and lines[4].endswith("(vs pair set 2) |")
+    assert lines[5].startswith("| *constant (each image's median GT depth), pair set 1* | 1.300 ")
+    assert lines[6].startswith("| *constant (each image's median GT depth), pair set 2* | 1.050 ")

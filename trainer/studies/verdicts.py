@@ -85,14 +85,18 @@ def interval_table(named: Sequence[tuple[str, Mapping[str, Any]]]) -> list[str]:
            + " | scenes | beats the constant? |",
            "|---|" + "---|" * (len(REPORT_METRICS) + 2)]
     constants: list[Mapping[str, Any]] = []
-    for name, r in named:
-        out.append(f"| {name} | " + " | ".join(band(r, m) for m in REPORT_METRICS)
-                   + f" | {r.get('scenes', '')} | {vs_constant(r)} |")
+    for _, r in named:
         c = r.get("constant")
         if c and all(c != d for d in constants):
             constants.append(c)
+    for name, r in named:
+        c = r.get("constant")
+        which = (f" (vs pair set {constants.index(c) + 1})"
+                 if c and len(constants) > 1 else "")
+        out.append(f"| {name} | " + " | ".join(band(r, m) for m in REPORT_METRICS)
+                   + f" | {r.get('scenes', '')} | {vs_constant(r)}{which} |")
     for i, c in enumerate(constants):
-        tag = "" if len(constants) == 1 else f" #{i + 1}"
+        tag = "" if len(constants) == 1 else f", pair set {i + 1}"
         out.append(f"| *constant (each image's median GT depth){tag}* | "
                    + " | ".join(band(c, m) for m in REPORT_METRICS)
                    + f" | {c.get('scenes', '')} | – |")
