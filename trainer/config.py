@@ -149,6 +149,11 @@ class OptimConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     max_steps: int = option(1000, "optimiser steps in total (a resumed run continues to this)")
+    # Why: a run trained in chunks (--resume with a rising --max-steps: the transfer study's
+    # curves, checkpoints scored along the way) would otherwise restart a decaying schedule
+    # at every chunk and end each chunk at LR 0.
+    schedule_steps: int = option(0, "the LR schedule's length in steps (0 = --max-steps); "
+                                    "set it to the total when training in --resume chunks")
     time_budget_min: float = option(0.0, "stop after this many minutes of training (0 = "
                                          "none), the LR schedule fitted to it; --max-steps "
                                          "still caps the steps")
@@ -258,6 +263,7 @@ class RunConfig:
                "must be >= 0")
         _check(o.warmup_posenet >= 0, "optim.warmup_posenet", o.warmup_posenet, "must be >= 0")
         _check(t.max_steps >= 0, "train.max_steps", t.max_steps, "must be >= 0")
+        _check(t.schedule_steps >= 0, "train.schedule_steps", t.schedule_steps, "must be >= 0")
         _check(t.batch_size >= 1, "train.batch_size", t.batch_size, "must be >= 1")
         for k in ("log_every", "val_every", "ckpt_every"):
             _check(getattr(t, k) >= 1, f"train.{k}", getattr(t, k), "must be >= 1")

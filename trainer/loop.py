@@ -174,7 +174,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     optimizer = build_optimizer(param_groups(models, cfg.optim), cfg.optim, device)
     clock = BudgetClock(t.time_budget_min * 60.0)  # --time-budget: the schedule fits it
     scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, cfg.optim, t.max_steps, clock.fraction()))
+        optimizer, lambda s: lr_factor(s, cfg.optim, t.schedule_steps or t.max_steps,
+                                        clock.fraction()))
     ema = WeightEMA(models, cfg.optim.ema_decay) if cfg.optim.ema_decay > 0 else None
     start_step, best = 0, float("inf")
     if resume and (run_dir / "last.pt").is_file():

@@ -2,11 +2,12 @@
 
 A schedule is a multiplier of the peak LR (``optim.lr``) as a function of the step and of the
 run's *progress* in [0, 1]. Progress is the larger of the two fractions of the run's limits
-that are used up: steps (``step / train.max_steps``) and, with a time budget, wall-clock
-seconds (``elapsed / budget``). So the same cosine or linear decay is fitted to whichever limit
-ends the run: a step-bounded run decays exactly as it did before budgets existed, and a
-budget-bounded run reaches the end of its decay when its time is up, whatever the machine's
-speed. Warm-up is in steps (linear from ``1 / warmup_steps`` to 1).
+that are used up: steps (``step / train.max_steps``, or ``train.schedule_steps`` when set: a
+run trained in ``--resume`` chunks keeps one schedule over all of them) and, with a time
+budget, wall-clock seconds (``elapsed / budget``). So the same cosine or linear decay is fitted
+to whichever limit ends the run: a step-bounded run decays exactly as it did before budgets
+existed, and a budget-bounded run reaches the end of its decay when its time is up, whatever
+the machine's speed. Warm-up is in steps (linear from ``1 / warmup_steps`` to 1).
 
 Schedules after warm-up (``optim.schedule``):
 

@@ -178,3 +178,26 @@ def test_ema_run_resumes_exactly(fake_root, tmp_path):
                    (a["extra"]["raw_models"], b["extra"]["raw_models"])):  # the trained ones
         torch.testing.assert_close(sb["depthnet"][w], sa["depthnet"][w], rtol=1e-5, atol=1e-6)
     assert not torch.equal(a["models"]["depthnet"][w], a["extra"]["raw_models"]["depthnet"][w])
+
+
+def test_chunked_run_keeps_one_schedule_with_schedule_steps(fake_root, tmp_path):
+    """Chunks of --resume with a rising --max-steps and --schedule-steps set to the total give
+    the LRs of one unchunked run; without it, each chunk's cosine ends at LR 0."""
+    common = ["--data", str(fake_root), "--val-every", "100", "--schedule", "cosine",
+              "--warmup-steps", "0", "--lr", "1e-3", *FAST]
+
+    def lrs(run):
+        rows = (run / "metrics.csv").read_text().splitlines()
+        return [float(r.split(",")[2]) for r in rows if ",train/lr," in r]
+
+    one, chunked, naive = (tmp_path / n for n in ("one", "chunked", "naive"))
+    assert main(["fit", "--out", str(one), "--max-steps", "4", *common]) == 0
+    for out, extra in ((chunked, ["--schedule-steps", "4"]), (naive, [])):
+        assert main(["fit", "--out", str(out), "--max-steps", "2", *common, *extra]) == 0
+        assert main(["fit", "--out", str(out), "--resume", "--max-steps", "4"]) == 0
+    assert len(lrs(one)) == 4
+    assert lrs(chunked) == pytest.approx(lrs(one))
+    assert lrs(naive) != pytest.approx(lrs(one))  # the old behaviour: the cosine restarted
+    a, b = (load_checkpoint(r / "last.pt") for r in (one, chunked))
+    w = "conv1.0.weight"
+    torch.testing.assert_close(b["models"]["depthnet"][w], a["models"]["depthnet"][w])

@@ -161,14 +161,17 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
 # ----------------------------------------------------------------------------- training
 
 
-def _fit(argv: list[str], run: Path, steps: int) -> Path:
-    """``fit`` ``argv`` in ``run`` up to ``steps`` (resuming its last.pt); returns last.pt."""
+def _fit(argv: list[str], run: Path, steps: int, total: int = 0) -> Path:
+    """``fit`` ``argv`` in ``run`` up to ``steps`` (resuming its last.pt); returns last.pt.
+    ``total``: the steps of the whole training when it is trained in chunks (its LR schedule
+    spans them all, ``fit --schedule-steps``; 0 = ``steps``)."""
     from ..checkpoint import load_checkpoint
     from ..fit_args import build_fit_config
     from ..loop import fit
 
     last = run / "last.pt"
-    argv = [*argv, "--out", str(run), "--max-steps", str(steps)]
+    argv = [*argv, "--out", str(run), "--max-steps", str(steps),
+            "--schedule-steps", str(total or steps)]
     if last.is_file():
         if int(load_checkpoint(last)["step"]) >= steps:
             return last
@@ -282,7 +285,7 @@ def curve_points(a, row: Row, run: Path, argv: list[str], pretrained: Path, val)
     for k in ends:
         cache = run / "curve" / f"{k:06d}.json"
         if not cache.is_file():
-            last = _fit(argv, run, k)
+            last = _fit(argv, run, k, a.steps)
             from ..checkpoint import load_checkpoint
 
             if int(load_checkpoint(last)["step"]) != k:
