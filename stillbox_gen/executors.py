@@ -31,7 +31,9 @@ import errno
 import os
 import signal
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -175,15 +177,18 @@ def run_shard_task(job: ShardJob, shard: int, resolutions: tuple[int, ...], *,
 # ----------------------------------------------------------------------------- driver side
 
 
-def execute(job: ShardJob, todo: list[tuple[int, tuple[int, ...]]], sink: Sink, *,
+def execute(job: ShardJob, todo: Iterable[tuple[int, tuple[int, ...]]], sink: Sink, *,
             executor: str = "local", workers: int = 1, ray_address: str | None = None,
-            gpus_per_task: float = 0.0, ray_timeout: float = 30.0) -> None:
+            gpus_per_task: float = 0.0, ray_timeout: float = 30.0,
+            count: int | None = None) -> None:
     """Run ``todo`` on the chosen executor; every shard ends in ``shard_done`` or ``shard_failed``
-    (or is left unstarted once ``sink.aborted`` is set)."""
+    (or is left unstarted once ``sink.aborted`` is set). ``todo`` may be lazy (a generator: it
+    is drawn as shards start, never listed); ``count``: its length (default ``len(todo)``)."""
+    count = len(todo) if count is None else count  # type: ignore[arg-type]
     if executor == "ray":
         run_ray(job, todo, sink, workers=workers, address=ray_address, gpus_per_task=gpus_per_task,
                 timeout=ray_timeout)
-    elif workers <= 1 or len(todo) <= 1:
+    elif workers <= 1 or count <= 1:
         run_in_process(job, todo, sink)
     else:
         run_pool(job, todo, sink, workers)
@@ -230,9 +235,9 @@ def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
     from concurrent.futures.process import BrokenProcessPool
 
     ctx = mp.get_context("spawn")
-    queue = deque(todo)  # shards not yet started, in order
+    queue = _Todo(todo)  # shards not yet started, in order
     suspects: deque = deque()  # in flight when a worker died: rerun alone, one at a time
-    attempts: dict[int, int] = {s: 0 for s, _ in todo}
+    attempts: dict[int, int] = {}  # of the shards started and not finished
     while (queue or suspects) and not sink.aborted:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=(worker_env(int(WORKER_LP_THREADS)), os.getpid()))
@@ -258,7 +263,7 @@ def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
                         (suspects if alone else queue).appendleft(item)
                         broken = not running  # nothing in flight: rebuild the pool now
                         break
-                    attempts[item[0]] += 1
+                    attempts[item[0]] = attempts.get(item[0], 0) + 1
                     running[fut] = item
                     if alone:
                         break
@@ -280,20 +285,45 @@ def run_pool(job: ShardJob, todo, sink: Sink, workers: int) -> None:
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+class _Todo:
+    """Shards not yet started, used like a deque's front: retries put back first, then the
+    rest of the plan, drawn from its iterator one shard at a time when one starts, so memory
+    holds what is in flight, never the plan (which may be 10**10 shards long)."""
+
+    def __init__(self, todo: Iterable):
+        self._front, self._rest = deque(), iter(todo)
+
+    def __bool__(self) -> bool:
+        if not self._front:
+            self._front.extend(islice(self._rest, 1))
+        return bool(self._front)
+
+    def popleft(self):
+        if not self:
+            raise IndexError("no shard left")
+        return self._front.popleft()
+
+    def appendleft(self, item) -> None:
+        self._front.appendleft(item)
+
+
 def _charge_dead(item, running: dict, attempts, suspects: deque, sink: Sink, exc) -> None:
     """A worker died: every shard that was in flight is a suspect (each has used an attempt)."""
     for it in [item, *running.values()]:
         if attempts[it[0]] >= MAX_SHARD_ATTEMPTS:
+            attempts.pop(it[0])
             sink.shard_failed(it[0], f"{_died(exc)}, {MAX_SHARD_ATTEMPTS} attempts")
         else:
             _retried(sink, it[0], _died(exc))
             suspects.append(it)
 
 
-def _handle(rep: TaskReport, item, attempts, queue: deque, sink: Sink) -> None:
+def _handle(rep: TaskReport, item, attempts, queue, sink: Sink) -> None:
     if rep.error is None:
+        attempts.pop(item[0])
         sink.shard_done(rep)
     elif rep.disk_full or attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
+        attempts.pop(item[0])
         sink.shard_failed(item[0], rep.error, rep.disk_full)
     else:
         _retried(sink, item[0], rep.error)
@@ -368,13 +398,13 @@ def run_ray(job: ShardJob, todo, sink: Sink, *, workers: int, address: str | Non
                                 f"{have.get('GPU', 0):g} GPUs")
         remote = ray.remote(num_cpus=1, num_gpus=gpus_per_task, max_retries=0)(_ray_task)
         window = max(2, 2 * int(have.get("CPU", workers)))
-        queue = deque(todo)
-        attempts = {s: 0 for s, _ in todo}
+        queue = _Todo(todo)
+        attempts: dict[int, int] = {}
         running: dict = {}
         while queue or running:
             while queue and len(running) < window and not sink.aborted:
                 item = queue.popleft()
-                attempts[item[0]] += 1
+                attempts[item[0]] = attempts.get(item[0], 0) + 1
                 running[remote.remote(job, item[0], item[1])] = item
             if not running:
                 break
@@ -385,6 +415,7 @@ def run_ray(job: ShardJob, todo, sink: Sink, *, workers: int, address: str | Non
                     rep = ray.get(ref)
                 except ray.exceptions.RayError as e:  # the worker died (OOM kill, segfault)
                     if attempts[item[0]] >= MAX_SHARD_ATTEMPTS:
+                        attempts.pop(item[0])
                         sink.shard_failed(item[0], f"{_died(e)}, {MAX_SHARD_ATTEMPTS} attempts")
                     else:
                         _retried(sink, item[0], _died(e))

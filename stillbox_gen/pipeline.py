@@ -9,6 +9,7 @@ by construction.
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -137,35 +138,117 @@ def shard_count(cfg: GeneratorConfig, resolution: int) -> int:
     return sum(len(rg) for rg in shards_at(cfg, resolution).values())
 
 
+def _place(cfg: GeneratorConfig, shard_index: int) -> tuple[str, int] | None:
+    """``(split, position of the shard in its split)``, or None for an index past the plan."""
+    for split, rg in split_shards(cfg).items():
+        if shard_index in rg:
+            return split, shard_index - rg.start
+    return None
+
+
+def shard_scene_count(cfg: GeneratorConfig, shard_index: int, resolution: int) -> int:
+    """``len(shard_scenes(...))`` by arithmetic (O(1), whatever the shard size)."""
+    place = _place(cfg, shard_index)
+    if place is None:
+        return 0
+    split, j = place
+    per = cfg.output.scenes_per_shard
+    n = scene_splits(cfg).counts(scene_counts(cfg)[resolution])[split]
+    return max(0, min((j + 1) * per, n) - j * per)
+
+
 def shard_scenes(cfg: GeneratorConfig, shard_index: int, resolution: int) -> list[int]:
     """Global scene indices of shard ``shard_index`` at ``resolution``, ascending; the position
     in this list is the scene's position in the shard (file names, ``metadata.json``). May be
     empty. At a smaller resolution the list is a prefix of the largest one's."""
-    per = cfg.output.scenes_per_shard
-    splits = scene_splits(cfg)
-    for split, rg in split_shards(cfg).items():
-        if shard_index in rg:
-            j = shard_index - rg.start
-            n = splits.counts(scene_counts(cfg)[resolution])[split]
-            return [splits.nth(split, k) for k in range(j * per, min((j + 1) * per, n))]
-    return []
+    place = _place(cfg, shard_index)
+    if place is None:
+        return []
+    split, j = place
+    per, splits = cfg.output.scenes_per_shard, scene_splits(cfg)
+    return [splits.nth(split, j * per + k)
+            for k in range(shard_scene_count(cfg, shard_index, resolution))]
 
 
-def all_shards(cfg: GeneratorConfig) -> list[tuple[int, tuple[int, ...]]]:
-    """``[(shard_index, resolutions that have scenes in it)]`` for every shard of the run."""
+def shard_resolutions(cfg: GeneratorConfig, shard_index: int) -> tuple[int, ...]:
+    """The resolutions that have scenes in shard ``shard_index``, in config order."""
+    return tuple(r for r in cfg.render.resolutions
+                 if shard_scene_count(cfg, shard_index, r) > 0)
+
+
+def total_shards(cfg: GeneratorConfig) -> int:
+    """Shards of the run (the largest resolution has every one)."""
+    return sum(len(rg) for rg in split_shards(cfg).values())
+
+
+# The plan is never listed: shards are numbered by ranges, and everything below walks them
+# lazily or counts them by arithmetic, so planning memory does not grow with the scene count
+# (10**12 scenes used to build 2 * 10**10 tuples before the first shard). docs/safety.md,
+# "Resources".
+
+
+def all_shards(cfg: GeneratorConfig) -> Iterator[tuple[int, tuple[int, ...]]]:
+    """``(shard_index, resolutions that have scenes in it)`` for every shard of the run, in
+    order, lazily."""
     at = {r: shards_at(cfg, r) for r in cfg.render.resolutions}
-    return [(i, tuple(r for r in cfg.render.resolutions if i in at[r][split]))
-            for split, rg in split_shards(cfg).items() for i in rg]
+    for split, rg in split_shards(cfg).items():
+        for i in rg:
+            yield i, tuple(r for r in cfg.render.resolutions if i in at[r][split])
 
 
-def pending_shards(cfg: GeneratorConfig, out: Path) -> list[tuple[int, tuple[int, ...]]]:
-    """``[(shard_index, resolutions still missing)]`` for every incomplete shard."""
-    todo = []
+def pending_shards(cfg: GeneratorConfig, out: Path) -> Iterator[tuple[int, tuple[int, ...]]]:
+    """``(shard_index, resolutions still missing)`` for every incomplete shard, in order,
+    lazily (each shard's folder is looked at when the shard is drawn)."""
     for s, res in all_shards(cfg):
         missing = tuple(r for r in res if not shard_is_complete(out, r, index.shard_name(s)))
         if missing:
-            todo.append((s, missing))
-    return todo
+            yield s, missing
+
+
+def complete_shards(cfg: GeneratorConfig, out: Path, resolution: int) -> Iterator[int]:
+    """Indices of this run's shards already published at ``resolution``, read from the
+    folder (O(folders on disk), never by walking the plan), in folder order."""
+    try:
+        entries = os.scandir(Path(out) / str(resolution))
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    with entries:
+        for e in entries:
+            name = e.name
+            if not (name.isascii() and name.isdigit()) or index.shard_name(int(name)) != name:
+                continue
+            s = int(name)
+            if shard_scene_count(cfg, s, resolution) and shard_is_complete(out, resolution, name):
+                yield s
+
+
+@dataclass(frozen=True)
+class PlanCounts:
+    """What is left of a run: ``shards`` of the run, ``complete`` (published at every
+    resolution they have: skipped), ``frames`` still to render (all resolutions)."""
+
+    shards: int
+    complete: int
+    frames: int
+
+    @property
+    def pending(self) -> int:
+        return self.shards - self.complete
+
+
+def plan_counts(cfg: GeneratorConfig, out: Path) -> PlanCounts:
+    """:class:`PlanCounts` of the run of ``cfg`` into ``out``: O(1) in the scene count for a
+    fresh run, O(shards on disk) for a resumed one; memory O(1) either way."""
+    n = cfg.trajectory.num_frames
+    counts = scene_counts(cfg)
+    frames = sum(c * n for c in counts.values())
+    for r in cfg.render.resolutions:
+        frames -= sum(shard_scene_count(cfg, s, r) * n for s in complete_shards(cfg, out, r))
+    top = next(r for r in cfg.render.resolutions if counts[r] == max(counts.values()))
+    complete = sum(
+        all(shard_is_complete(out, r, index.shard_name(s)) for r in shard_resolutions(cfg, s))
+        for s in complete_shards(cfg, out, top))
+    return PlanCounts(total_shards(cfg), complete, frames)
 
 
 # ----------------------------------------------------------------------------- generation

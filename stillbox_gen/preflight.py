@@ -4,24 +4,24 @@ run's one-line error (:class:`RunError`).
 Everything that can fail on bad input runs here, in this order: the config, the output
 folder (writable, not a file), foreign files in the way (:mod:`dataset.ownership`), a saved
 run with another config, the free space (a lower bound: depth files only, O(1) in the scene
-count), the size of the plan (at most :data:`MAX_SHARDS` shards: the shard lists live in
-memory), and the first :data:`PREFLIGHT_SCENES` scenes (impossible constraints show there).
+count), and the first :data:`PREFLIGHT_SCENES` scenes (impossible constraints show there).
+The plan itself is never listed (:func:`pipeline.plan_counts`), so the scene count has no
+limit here but the free space.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 
 from .core.config import GeneratorConfig
-from .dataset import index, ownership
+from .dataset import ownership
 from .dataset.writer import STATE_DIR, existing_ancestor, output_dir_problem
-from .pipeline import build_scene, scene_counts, shard_count, shard_scenes
+from .pipeline import build_scene, complete_shards, scene_counts, shard_scene_count
 
 PREFLIGHT_SCENES = 4
-#: shards of one run, at most (its plan lives in memory: ~100 bytes a shard)
-MAX_SHARDS = 1_000_000
 
 
 class RunError(RuntimeError):
@@ -67,26 +67,19 @@ def preflight(cfg: GeneratorConfig, out: Path, bank, overwrite: bool,
             raise RunError(f"not enough space in {ancestor}: the run needs at least "
                            f"{_size(need)} (depth files alone), {_size(free)} free; "
                            "free space, choose another --out or pass --no-space-check")
-    # The plan (shard lists, pending shards) is held in memory: bounded by MAX_SHARDS, not by
-    # the scene count (10**12 scenes with --no-space-check used to build 10**10 entries).
-    shards = -(-cfg.num_scenes // cfg.output.scenes_per_shard)
-    if shards > MAX_SHARDS:
-        raise RunError(f"num_scenes={cfg.num_scenes} makes {shards} shards of "
-                       f"{cfg.output.scenes_per_shard} scenes; at most {MAX_SHARDS} shards per "
-                       "run: raise output.scenes_per_shard or generate fewer scenes")
     # Impossible scene constraints show up on the first scenes: fail before writing anything.
     for i in range(min(PREFLIGHT_SCENES, cfg.num_scenes)):
         build_scene(cfg, i, bank)
 
 
-def min_bytes_needed(cfg: GeneratorConfig, todo: list[tuple[int, tuple[int, ...]]]) -> int:
+def min_bytes_needed(cfg: GeneratorConfig, todo: Iterable[tuple[int, tuple[int, ...]]]) -> int:
     """A LOWER bound on the bytes ``todo`` will write: depth files only (npy exactly; EXR at
     1/8 of raw float32, a conservative compression ratio)."""
     n = cfg.trajectory.num_frames
     total = 0
     for shard, res in todo:
         for r in res:
-            total += len(shard_scenes(cfg, shard, r)) * n * _depth_bytes(cfg, r)
+            total += shard_scene_count(cfg, shard, r) * n * _depth_bytes(cfg, r)
     return total
 
 
@@ -100,11 +93,8 @@ def remaining_bytes(cfg: GeneratorConfig, out: Path, fresh: bool) -> int:
     n = cfg.trajectory.num_frames
     total = sum(c * n * _depth_bytes(cfg, r) for r, c in scene_counts(cfg).items())
     for r in () if fresh else cfg.render.resolutions:
-        root = Path(out) / str(r)
-        for d in root.iterdir() if root.is_dir() else ():
-            if d.name.isdigit() and len(d.name) >= 4 and int(d.name) < shard_count(cfg, r) \
-                    and (d / index.METADATA_FILE).is_file():
-                total -= len(shard_scenes(cfg, int(d.name), r)) * n * _depth_bytes(cfg, r)
+        total -= sum(shard_scene_count(cfg, s, r) for s in complete_shards(cfg, out, r)) \
+            * n * _depth_bytes(cfg, r)
     return total
 
 

@@ -42,12 +42,11 @@ from .dataset.writer import STATE_DIR, atomic_write_text
 from .executors import MAX_SHARD_ATTEMPTS, ShardJob, TaskReport, default_workers, execute
 from .factories import make_bank
 from .pipeline import (
-    all_shards,
     pending_shards,
+    plan_counts,
     scene_counts,
     scene_splits,
     shard_count,
-    shard_scenes,
     shards_at,
 )
 from .preflight import RunError, preflight
@@ -228,26 +227,27 @@ def run_generation(
         _clean_leftovers(cfg, out)
         atomic_write_text(out / STATE_DIR / "config.json", cfg.to_json())
 
+        # counted, never listed: the shards are drawn from `todo` as workers take them
+        plan = plan_counts(cfg, out)
         todo = pending_shards(cfg, out)
-        total = len(all_shards(cfg))
-        summary = RunSummary(shards_skipped=total - len(todo))
-        bar = Progress(_frames_for(cfg, todo), total, summary.shards_skipped, quiet,
-                       progress_every)
+        summary = RunSummary(shards_skipped=plan.complete)
+        bar = Progress(plan.frames, plan.shards, plan.complete, quiet, progress_every)
         sink = _RunSink(cfg, out, summary, bar)
         t0 = time.perf_counter()
         job = ShardJob(cfg.to_json(), str(out), renderer_kind)
-        if auto_workers and executor == "local" and _frames_for(cfg, todo) < SMALL_RUN_FRAMES:
+        if auto_workers and executor == "local" and plan.frames < SMALL_RUN_FRAMES:
             workers = 1
         try:
             execute(job, todo, sink, executor=executor, workers=workers, ray_address=ray_address,
-                    gpus_per_task=gpus_per_task, ray_timeout=ray_timeout)
+                    gpus_per_task=gpus_per_task, ray_timeout=ray_timeout, count=plan.pending)
         finally:
             bar.close()
             published = summary.shards_done > 0
         summary.seconds = time.perf_counter() - t0
         summary.aborted = sink.aborted
         finished = set(summary.failed)
-        summary.not_started = len(todo) - summary.shards_done - len(finished) if sink.aborted else 0
+        summary.not_started = (plan.pending - summary.shards_done - len(finished)
+                               if sink.aborted else 0)
         if summary.complete:
             try:
                 finalize(cfg, out, summary)
@@ -284,11 +284,6 @@ def _remove_created(created: list[Path], cfg: GeneratorConfig) -> None:
                 p.rmdir()
             except OSError:
                 pass
-
-
-def _frames_for(cfg: GeneratorConfig, todo) -> int:
-    n = cfg.trajectory.num_frames
-    return sum(len(shard_scenes(cfg, s, r)) * n for s, res in todo for r in res)
 
 
 def finalize(cfg: GeneratorConfig, out: Path, summary: RunSummary | None = None) -> None:

@@ -1,5 +1,5 @@
 """Faults and hostile input to ``stillbox-gen`` that used to pass, hang or leave debris:
-absurd ranges and worker counts, a scene count whose plan does not fit in memory, a
+absurd ranges and worker counts, a scene count whose plan used not to fit in memory, a
 truncated photo in ``--textures``, a Ray cluster that cannot be joined (its ``.stillbox/``
 was left behind), ``preview`` writing into a resolution root.
 """
@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,14 +34,35 @@ def test_ranges_and_worker_counts_beyond_reason(tmp_path, capsys, args, needle):
     assert not out.exists()
 
 
-def test_a_plan_too_large_for_memory_is_refused_at_once(tmp_path):
-    t0 = time.monotonic()
-    res = subprocess.run([sys.executable, "-m", "stillbox_gen", "generate", "--out",
-                          str(tmp_path / "o"), "--renderer", "fake", "--quiet",
-                          "--no-space-check", "--scenes", str(10**12)], capture_output=True,
-                         text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=60)
-    one_line(res.stderr, res.returncode, 2, "shards", "scenes_per_shard")
-    assert time.monotonic() - t0 < 30 and not (tmp_path / "o").exists()
+def _first_shard_peak_rss_kb(out: Path, scenes: int) -> int:
+    """Start ``generate --no-space-check --scenes SCENES``, wait for its first published
+    shard, and return the driver's peak resident memory then (kB); the run is killed."""
+    proc = subprocess.Popen([sys.executable, "-m", "stillbox_gen", "generate", "--out",
+                             str(out), "--renderer", "fake", "--quiet", "--no-space-check",
+                             "--workers", "1", "--frames", "2", "--resolutions", "32",
+                             "--set", "output.scenes_per_shard=2", "--scenes", str(scenes)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "32" / "0000" / "metadata.json").is_file():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "no shard published within 60 s"
+            time.sleep(0.05)
+        status = Path(f"/proc/{proc.pid}/status").read_text()
+        return int(next(ln.split()[1] for ln in status.splitlines() if ln.startswith("VmHWM")))
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="reads /proc (Linux)")
+def test_a_run_of_10_12_scenes_starts_at_once_in_the_memory_of_a_small_one(tmp_path):
+    # 10**12 scenes of 2 per shard: 5 * 10**11 shards, never listed. It used to be refused
+    # (a cap of 10**6 shards), and before that built every shard's tuple before the first.
+    small = _first_shard_peak_rss_kb(tmp_path / "small", 10)
+    huge = _first_shard_peak_rss_kb(tmp_path / "huge", 10**12)
+    assert huge < 1.25 * small + 10_000, (small, huge)
 
 
 def test_a_truncated_photo_in_textures_is_refused_before_anything_is_written(tmp_path,
