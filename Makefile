@@ -47,7 +47,8 @@ test-attack: setup
 		tests/test_property.py tests/gen/test_attack_generate.py \
 		tests/gen/test_attack_generate_faults.py tests/gen/test_attack_cache.py \
 		tests/gen/test_chaos.py tests/trainer/test_attack_train.py \
-		tests/trainer/test_attack_faults.py tests/trainer/test_chaos_fit.py
+		tests/trainer/test_attack_faults.py tests/trainer/test_attack_tensorboard.py \
+		tests/trainer/test_chaos_fit.py
 
 # The wheel as a user gets it: build, install into a fresh venv, use outside the checkout.
 test-wheel: setup

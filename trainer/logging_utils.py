@@ -2,7 +2,8 @@
 
 ``RUN/metrics.csv`` is long-format ``step,tag,value,wall_time`` (one row per scalar), so
 adding a logged quantity never breaks the header. A resumed run first drops the rows after its
-checkpoint's step (``keep_until``), so no step is logged twice. TensorBoard events go to
+checkpoint's step (``keep_until``), so no step is logged twice, and cuts its own TensorBoard
+event files back the same way (:mod:`tb_events`). TensorBoard events go to
 ``RUN/tb/``: the scalars, validation images, the run config (text ``config``) and the
 hyper-parameters with the last validation results (HPARAMS tab). :func:`write_curves` plots
 ``metrics.csv`` into ``RUN/curves.png`` (matplotlib, Agg: no display needed).
@@ -59,10 +60,15 @@ class RunLogger:
             try:
                 from torch.utils.tensorboard import SummaryWriter
 
-                # a resumed run hides the events a killed run logged after its checkpoint
-                # (TensorBoard purges steps >= purge_step from the older event files)
-                self._tb = SummaryWriter(str(run_dir / "tb"), purge_step=None if
-                                         keep_until is None else keep_until + 1)
+                from .tb_events import SUFFIX, cut_events
+
+                if keep_until is not None:  # drop what a killed run logged after last.pt
+                    cut_events(run_dir / "tb", keep_until)
+                # purge_step: TensorBoard also hides those steps of event files that are
+                # not ours (left as they are)
+                self._tb = SummaryWriter(str(run_dir / "tb"), filename_suffix=SUFFIX,
+                                         purge_step=None if keep_until is None
+                                         else keep_until + 1)
                 self.tb_dir = run_dir / "tb"
             except ImportError:
                 print("tensorboard not installed: logging to metrics.csv only", file=sys.stderr)
