@@ -48,6 +48,7 @@ from torch.utils.data import DataLoader, IterableDataset, default_collate
 
 from .checkpoint import unwrap
 from .data.pairs import batch_to
+from .data.restarting import RestartingPasses
 from .data.streaming import is_stream
 from .errors import ConfigError
 from .step import FiniteGuard, train_step
@@ -149,7 +150,9 @@ def probe_render(train) -> tuple[float, list]:
     loader = DataLoader(_RenderProbe(probe, per), batch_size=None, num_workers=1,
                         collate_fn=_identity,
                         multiprocessing_context=worker_context(train.renderer_kind))
-    ((cpu, n, samples),) = list(loader)  # one item; the worker exits with it
+    # one item; the worker exits with it. A probe worker that dies is replaced (said on
+    # stderr); one that keeps dying fails the run in one line (trainer.data.restarting)
+    ((cpu, n, samples),) = list(RestartingPasses(loader, "workers probe"))
     return cpu / n, samples
 
 

@@ -42,7 +42,7 @@ from stillbox_gen.dataset.index import DatasetError
 from .checkpoint import CheckpointError, load_checkpoint, load_models, save_checkpoint, unwrap
 from .config import RunConfig
 from .data.pairs import batch_to, eval_loader
-from .data.restarting import RestartingLoader
+from .data.restarting import RestartingLoader, RestartingPasses
 from .data.streaming import is_stream, make_train_loader, train_datasets
 from .device import resolve_device
 from .ema import WeightEMA
@@ -224,7 +224,8 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
     pin = device.type == "cuda"
     loader = RestartingLoader(lambda start: iter(make_train_loader(  # survives dead workers
         train_ds, t.batch_size, cfg.data.workers, t.seed, rank, world, start, pin)), start_step)
-    val_loader = eval_loader(val_ds, t.batch_size, cfg.data.workers, pin) if is_main else None
+    val_loader = RestartingPasses(eval_loader(  # each validation pass survives them too
+        val_ds, t.batch_size, cfg.data.workers, pin), "validation loader") if is_main else None
 
     # ---- outputs (rank 0 only)
     if is_main:

@@ -19,7 +19,14 @@ import pytest
 import torch
 
 from trainer.checkpoint import load_checkpoint
-from trainer.data.restarting import MAX_RESTARTS, RestartingLoader, WorkerDied, is_worker_death
+from trainer.data.restarting import (
+    MAX_RESTARTS,
+    RestartingLoader,
+    RestartingPasses,
+    WorkerDied,
+    is_worker_death,
+)
+from trainer.methods import run_config
 
 REPO = Path(__file__).resolve().parents[2]
 DEATH = "DataLoader worker (pid 4242) is killed by signal: Killed. "
@@ -124,3 +131,161 @@ def test_killing_a_dataloader_worker_of_a_streamed_fit_keeps_the_weights(tmp_pat
     for net in a:
         for k in a[net]:
             assert torch.equal(a[net][k], b[net][k]), f"{net}.{k} differs after the kill"
+
+
+class _Finite:
+    """A finite loader of ``n`` batches (batch k is k) whose pass dies at batch ``at`` the
+    first ``times`` times it is reached."""
+
+    def __init__(self, n: int, at: int, times: int = 1):
+        self.n, self.at, self.left = n, at, times
+
+    def __iter__(self):
+        for k in range(self.n):
+            if k == self.at and self.left:
+                self.left -= 1
+                raise RuntimeError(DEATH)
+            yield k
+
+    def __len__(self):
+        return self.n
+
+
+def test_a_validation_pass_survives_a_dead_worker_with_the_same_batches():
+    said = []
+    passes = RestartingPasses(_Finite(5, at=3), "validation loader", say=said.append)
+    assert list(passes) == [0, 1, 2, 3, 4]  # batches 0-2 read again, dropped, then 3, 4
+    assert list(passes) == [0, 1, 2, 3, 4] and passes.restarts == 1
+    assert len(said) == 1 and "restarting the validation loader at batch 4" in said[0]
+
+
+def test_a_validation_worker_that_keeps_dying_fails_in_one_line():
+    passes = RestartingPasses(_Finite(5, at=2, times=100), "validation loader",
+                              say=lambda line: None)
+    with pytest.raises(WorkerDied) as e:
+        list(passes)
+    assert f"{MAX_RESTARTS + 1} times in a row" in str(e.value) and "\n" not in str(e.value)
+    assert "at batch 3" in str(e.value)
+
+
+def test_validate_and_the_probe_read_through_restarting_passes(monkeypatch):
+    """The loop's validation and the ``--workers auto`` probe use the restarting passes."""
+    import trainer.feed as feed
+    from trainer.loop import validate
+
+    class Mean:
+        def validation_step(self, models, batch, cfg):
+            return {"x": torch.tensor([float(batch)])}
+
+    said = []
+    passes = RestartingPasses(_Finite(4, at=1), "validation loader", say=said.append)
+    res, _ = validate(Mean(), {}, passes, run_config(), torch.device("cpu"))
+    assert res == {"x": 1.5} and passes.restarts == 1  # the mean of 0..3, each once
+
+    made = []
+
+    class ProbeLoader(_Finite):  # stands in for the probe's one-worker DataLoader
+        def __init__(self, dataset, **kw):
+            super().__init__(1, at=0)
+            made.append(self)
+
+        def __iter__(self):
+            for k in super().__iter__():
+                yield (0.5, 2, [k])
+
+    monkeypatch.setattr(feed, "DataLoader", ProbeLoader)
+    monkeypatch.setattr("trainer.data.stream.SceneStream", lambda *a, **kw: None)
+    train = type("T", (), {"transform": None, "cfg": None, "resolution": 64, "first_scene": 0,
+                           "renderer_kind": "fake", "codec": None})()
+    assert feed.probe_render(train) == (0.25, [0]) and made[0].left == 0  # it died once
+
+
+def _kill_a_new_worker(proc, known: set[int], rng, deadline: float) -> int:
+    """Kill -9 the first child of ``proc`` not in ``known`` (a worker started after them),
+    within 0.2 s of its appearance; returns its pid (0 if the run ended first)."""
+    while proc.poll() is None and time.monotonic() < deadline:
+        new = [k for k in _children(proc.pid) if k not in known]
+        if new:
+            time.sleep(float(rng.uniform(0.0, 0.2)))
+            try:
+                os.kill(new[0], signal.SIGKILL)
+                return new[0]
+            except ProcessLookupError:
+                known.add(new[0])  # it ended on its own: wait for the next one
+                continue
+        time.sleep(0.005)
+    return 0
+
+
+def _val_rows(run_dir: Path) -> list[str]:
+    return [ln.rsplit(",", 1)[0] for ln in (run_dir / "metrics.csv").read_text().splitlines()
+            if ",val/" in ln]  # step, tag, value (not the wall time)
+
+
+@pytest.mark.attack
+def test_killing_a_validation_worker_keeps_the_results_and_the_weights(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    argv = [*_fit(tmp_path / "calm"), "--val-every", "10", "--max-steps", "30"]
+    calm = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert calm.returncode == 0, calm.stderr
+    proc = subprocess.Popen([*_fit(tmp_path / "chaos"), "--val-every", "10", "--max-steps",
+                             "30"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 300
+    while len(_children(proc.pid)) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)  # the training loader's two workers, alive for the whole run
+    training = set(_children(proc.pid))
+    killed = _kill_a_new_worker(proc, training, np.random.default_rng(27), deadline)
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    assert killed, "no validation worker was seen"
+    assert "restarting the validation loader" in err, err
+    assert _val_rows(tmp_path / "chaos") == _val_rows(tmp_path / "calm")
+    a = load_checkpoint(tmp_path / "calm" / "last.pt")["models"]
+    b = load_checkpoint(tmp_path / "chaos" / "last.pt")["models"]
+    assert all(torch.equal(a[n][k], b[n][k]) for n in a for k in a[n])
+
+
+def _next_worker(proc, known: set[int], deadline: float) -> int:
+    """Wait for a child of ``proc`` not in ``known``; add it there and return it (0: none)."""
+    while proc.poll() is None and time.monotonic() < deadline:
+        new = [k for k in _children(proc.pid) if k not in known]
+        if new:
+            known.add(new[0])
+            return new[0]
+        time.sleep(0.002)
+    return 0
+
+
+def _gone(proc, pid: int, deadline: float) -> None:
+    while pid in _children(proc.pid) and time.monotonic() < deadline:
+        time.sleep(0.002)
+
+
+@pytest.mark.attack
+def test_killing_the_stream_start_up_workers_is_survived(tmp_path):
+    """A stream's ``fit --workers auto`` starts two short-lived workers, one after the other:
+    the one that renders the validation scenes, then the ``--workers auto`` probe. Each is
+    killed once: its replacement finishes the work and the run trains."""
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    argv = _fit(tmp_path / "run")
+    argv[argv.index("--workers") + 1] = "auto"
+    proc = subprocess.Popen([*argv, "--max-steps", "4"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    known: set[int] = set()
+    deadline = time.monotonic() + 300
+    try:
+        renderer = _next_worker(proc, known, deadline)
+        os.kill(renderer, signal.SIGKILL)
+        again = _next_worker(proc, known, deadline)  # its replacement renders them all
+        _gone(proc, again, deadline)
+        probe = _next_worker(proc, known, deadline)
+        time.sleep(0.05)
+        os.kill(probe, signal.SIGKILL)
+    except ProcessLookupError:
+        pass  # a worker ended before its kill: the lines below say which
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err
+    assert "restarting the validation scene renderer at batch 1" in err, err
+    assert "restarting the workers probe at batch 1" in err, err
+    assert "--workers auto =" in out

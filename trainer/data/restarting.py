@@ -10,6 +10,12 @@ order, as an undisturbed run (bit-identical weights). Each restart is said on st
 counted; :data:`MAX_RESTARTS` deaths in a row without a batch in between fail the run with one
 line (:class:`WorkerDied`, exit code 1: the machine failed, not the input).
 
+The validation loader and the ``--workers auto`` probe (:mod:`trainer.feed`) are finite
+loaders read from the start on every pass: :class:`RestartingPasses` makes each pass a
+:class:`RestartingLoader` whose fresh loader re-reads (and drops) the batches the pass has
+already handed out, which are the same batches (these loaders are deterministic: not
+shuffled), so a death costs the re-read, not a change in the validation results.
+
 An exception raised *inside* a worker (a corrupt file) is not a death: torch re-raises it as
 the original error type, and it propagates unchanged.
 """
@@ -42,8 +48,9 @@ class RestartingLoader:
     starts after ``start`` batches; ``start`` is the batches consumed before this one."""
 
     def __init__(self, make: Callable[[int], Iterator], start: int = 0,
-                 say: Callable[[str], None] | None = None, max_restarts: int = MAX_RESTARTS):
-        self._make, self._served = make, int(start)
+                 say: Callable[[str], None] | None = None, max_restarts: int = MAX_RESTARTS,
+                 what: str = "data loader"):
+        self._make, self._served, self._what = make, int(start), what
         self._it = self._start()
         self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
         self.restarts = 0  # in total, said on stderr
@@ -67,7 +74,7 @@ class RestartingLoader:
                     raise WorkerDied(f"DataLoader workers died {self._in_a_row} times in a row "
                                      f"at batch {self._served + 1} ({first}); out of memory? "
                                      "try fewer --workers") from None
-                self._say(f"fit: {first}; restarting the data loader at batch "
+                self._say(f"fit: {first}; restarting the {self._what} at batch "
                           f"{self._served + 1} (restart {self.restarts}, the same batches "
                           "follow)")
                 self._close()
@@ -93,3 +100,44 @@ class RestartingLoader:
                 shutdown()
             except Exception:  # noqa: BLE001 - the old workers are being discarded anyway
                 pass
+
+
+class _Skipping:
+    """``iter(loader)`` without its first ``skip`` batches (read, then dropped)."""
+
+    def __init__(self, loader, skip: int):
+        self._it, self._skip = iter(loader), int(skip)
+
+    def __iter__(self) -> _Skipping:
+        return self
+
+    def __next__(self):
+        while self._skip:
+            next(self._it)
+            self._skip -= 1
+        return next(self._it)
+
+    def _shutdown_workers(self) -> None:
+        shutdown = getattr(self._it, "_shutdown_workers", None)
+        if shutdown is not None:
+            shutdown()
+
+
+class RestartingPasses:
+    """An iterable over a finite, deterministic ``loader`` (validation, the workers probe):
+    each ``iter()`` is one pass that survives dead workers (module docstring). ``restarts``
+    counts the restarts of every pass, each said on stderr (or to ``say``)."""
+
+    def __init__(self, loader, what: str, say: Callable[[str], None] | None = None,
+                 max_restarts: int = MAX_RESTARTS):
+        self.loader, self.what, self._max = loader, what, max_restarts
+        self._say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.restarts = 0
+
+    def _said(self, line: str) -> None:
+        self.restarts += 1
+        self._say(line)
+
+    def __iter__(self) -> RestartingLoader:
+        return RestartingLoader(lambda start: _Skipping(self.loader, start), say=self._said,
+                                max_restarts=self._max, what=self.what)

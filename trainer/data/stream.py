@@ -31,6 +31,8 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from stillbox_gen.core.config import GeneratorConfig
 from stillbox_gen.stream import CODECS, RenderedSequence, render_scene, worker_context
 
+from .restarting import RestartingPasses
+
 
 class SceneStream(IterableDataset):
     """Renders scenes of ``cfg`` inside each DataLoader worker (see the module docstring).
@@ -193,4 +195,5 @@ def render_scenes(cfg: GeneratorConfig, scene_indices: range, resolution: int | 
         return list(ds)
     loader = DataLoader(ds, batch_size=None, num_workers=1, collate_fn=_identity,
                         multiprocessing_context=worker_context(renderer))
-    return list(loader)
+    # a worker that dies is replaced after the scenes already rendered (:mod:`.restarting`)
+    return list(RestartingPasses(loader, "validation scene renderer"))
