@@ -19,8 +19,9 @@ depth) and exactly what ``trainer.data.sequences.FolderSequences`` reads. The po
 is ours (docs/conventions.md): ``T_i_j = inv(T_world_cam[i]) @ T_world_cam[j]`` maps frame-j
 camera points into frame i; OpenCV camera axes (x right, y down, z forward), metres.
 
-The export is staged in ``<dst>.partial-<pid>`` and renamed to ``dst`` when complete: an
-interrupted export leaves no half-written ``dst``, and the next export to ``dst`` removes the
+The export is staged in ``<dst>.partial-<pid>`` and renamed to ``dst`` when complete
+(:func:`staged`, shared with the WebDataset export): an interrupted export leaves no
+half-written ``dst``, a failed one nothing at all, and the next export to ``dst`` removes the
 stage a killed one left. ``link="hard"`` hard-links frames (and ``.npy`` depth) instead of
 copying them (same filesystem only: checked before anything is written).
 
@@ -36,6 +37,8 @@ import glob
 import os
 import re
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +108,32 @@ def check_destination(dst: Path, src: Path, overwrite: bool, link: str = "copy")
                           "use --link copy or --link symlink")
 
 
+@contextmanager
+def staged(dst: Path) -> Iterator[Path]:
+    """The stage-and-publish of every folder export: yields an empty ``<dst>.partial-<pid>``
+    to write into; when the block ends, ``dst`` is replaced by it in one rename (the caller
+    has checked with :func:`check_destination` that ``dst`` holds only an earlier export).
+    If the block fails (an error, a full disk, Ctrl-C), the stage goes, and so does every
+    parent folder the stage needed that did not exist before: nothing is left. Stages of
+    killed exports to ``dst`` (their process is gone) are removed first."""
+    remove_stale(dst.parent, f"{glob.escape(dst.name)}.partial-*")  # left by a killed export
+    stage = dst.parent.absolute() / f"{dst.name}.partial-{os.getpid()}"
+    if stage.exists():  # this process's own, from an earlier failed call
+        shutil.rmtree(stage)
+    created = stage  # the topmost folder this export creates: removed again on failure
+    while not created.parent.exists():
+        created = created.parent
+    stage.mkdir(parents=True)
+    try:
+        yield stage
+        if dst.exists():
+            shutil.rmtree(dst)
+        os.replace(stage, dst)
+    except BaseException:
+        shutil.rmtree(created, ignore_errors=True)
+        raise
+
+
 def export_sfmlearner(src: str | Path, dst: str | Path, *, resolution: int | None = None,
                       link: str = "copy", overwrite: bool = False) -> dict[str, int]:
     """Export one resolution root of ``src`` to ``dst`` (layout above). Returns counts
@@ -114,23 +143,9 @@ def export_sfmlearner(src: str | Path, dst: str | Path, *, resolution: int | Non
     src, dst = Path(src), Path(dst)
     root = pick_root(src, resolution)
     check_destination(dst, src, overwrite, link)
-    remove_stale(dst.parent, f"{glob.escape(dst.name)}.partial-*")  # left by a killed export
-    stage = dst.parent.absolute() / f"{dst.name}.partial-{os.getpid()}"
-    if stage.exists():
-        shutil.rmtree(stage)
-    created = stage  # the topmost folder this export creates: removed again on failure
-    while not created.parent.exists():
-        created = created.parent
-    stage.mkdir(parents=True)
-    try:
+    with staged(dst) as stage:
         counts, lists = _write(root, stage, link)
         (stage / CARD_FILE).write_text(_card(root, counts, lists, link), encoding="utf-8")
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(stage, dst)
-    except BaseException:
-        shutil.rmtree(created, ignore_errors=True)
-        raise
     return counts
 
 

@@ -30,11 +30,9 @@ README's snippet, run by tests/gen/test_export_wds_library.py)::
 
 from __future__ import annotations
 
-import glob
 import io
 import json
 import os
-import shutil
 import tarfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -42,10 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from ..core.progress import bar
-from ..core.safepath import ensure_inside, remove_stale
+from ..core.safepath import ensure_inside
 from ..dataset.card_parts import CARD_FILE
 from ..dataset.index import SPLITS, DatasetError, ResolutionRoot, Sequence
-from .export import ExportError, check_destination
+from .export import ExportError, check_destination, staged
 from .preview import pick_root
 
 INDEX_FILE = "index.json"
@@ -103,20 +101,10 @@ def export_webdataset(src: str | Path, dst: str | Path, *, resolution: int | Non
     src, dst = Path(src), Path(dst)
     root = pick_root(src, resolution)
     check_destination(dst, src, overwrite)
-    remove_stale(dst.parent, f"{glob.escape(dst.name)}.partial-*")  # left by a killed export
-    stage = dst.parent.absolute() / f"{dst.name}.partial-{os.getpid()}"
-    shutil.rmtree(stage, ignore_errors=True)
-    stage.mkdir(parents=True)
-    try:
+    with staged(dst) as stage:  # nothing is left if this fails, parent folders included
         counts, index = _write(root, stage, samples_per_tar)
         (stage / INDEX_FILE).write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
         (stage / CARD_FILE).write_text(_card(root, index, samples_per_tar), encoding="utf-8")
-        if dst.exists():
-            shutil.rmtree(dst)
-        os.replace(stage, dst)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
     return counts
 
 

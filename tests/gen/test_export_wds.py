@@ -63,3 +63,30 @@ def test_webdataset_shards_round_trip(tmp_path, capsys):
             hashlib.sha256((again / t.name).read_bytes()).digest()
         with tarfile.open(t) as tar:
             assert all(m.mtime == 0 and m.uname == "" for m in tar.getmembers())
+
+
+def test_a_failed_webdataset_export_leaves_nothing_not_even_its_parent_folders(tmp_path,
+                                                                              capsys,
+                                                                              monkeypatch):
+    import stillbox_gen.tools.export_wds as wds
+
+    ds = generate(tmp_path / "ds", "--preset", "tiny", "--scenes", "4", "--frames", "2",
+                  "--scenes-per-shard", "2", "--set", "output.split_fractions=1,0,0",
+                  renderer="fake")
+    tars = []
+
+    def full_disk_on_the_second_tar(path, members):
+        tars.append(path)
+        if len(tars) == 2:
+            raise OSError(28, "No space left on device", str(path))
+        real(path, members)
+
+    real = wds._write_tar
+    monkeypatch.setattr(wds, "_write_tar", full_disk_on_the_second_tar)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    rc = main(["export", str(ds), "--to", str(tmp_path / "new" / "deeper" / "wds"),
+               "--format", "webdataset", "--samples-per-tar", "2"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and len(err) == 1 and "No space left" in err[0], err
+    assert len(tars) == 2  # the first tar was written into the stage, then the disk filled
+    assert sorted(p.name for p in tmp_path.iterdir()) == before  # no stage, no "new/"
