@@ -151,6 +151,30 @@ class _Finite:
         return self.n
 
 
+def test_a_worker_killed_while_handing_over_a_batch_is_a_death_too():
+    ns: dict = {}  # raised from inside multiprocessing, as fetching a tensor's fd does
+    exec(compile("def recv():\n    raise ConnectionResetError(104, 'Connection reset by peer')",
+                 "/usr/lib/python3.11/multiprocessing/connection.py", "exec"), ns)
+
+    reset = [True]
+
+    def make(start: int):
+        def gen():
+            for k in range(start, 5):
+                if k == 2 and reset:  # the first time batch 2 is handed over
+                    reset.clear()
+                    ns["recv"]()
+                yield k
+        return gen()
+
+    said = []
+    it = RestartingLoader(make, say=said.append)
+    assert list(it) == [0, 1, 2, 3, 4] and it.restarts == 1
+    assert "handing over a batch (ConnectionResetError" in said[0]
+    own = ConnectionResetError("Caught ConnectionResetError in DataLoader worker process 0.")
+    assert not is_worker_death(own) and not is_worker_death(ConnectionResetError(104, "x"))
+
+
 def test_a_validation_pass_survives_a_dead_worker_with_the_same_batches():
     said = []
     passes = RestartingPasses(_Finite(5, at=3), "validation loader", say=said.append)
@@ -202,11 +226,11 @@ def test_validate_and_the_probe_read_through_restarting_passes(monkeypatch):
 
 def _kill_a_new_worker(proc, known: set[int], rng, deadline: float) -> int:
     """Kill -9 the first child of ``proc`` not in ``known`` (a worker started after them),
-    within 0.2 s of its appearance; returns its pid (0 if the run ended first)."""
+    within 0.05 s of its appearance; returns its pid (0 if the run ended first)."""
     while proc.poll() is None and time.monotonic() < deadline:
         new = [k for k in _children(proc.pid) if k not in known]
         if new:
-            time.sleep(float(rng.uniform(0.0, 0.2)))
+            time.sleep(float(rng.uniform(0.0, 0.05)))
             try:
                 os.kill(new[0], signal.SIGKILL)
                 return new[0]
@@ -225,12 +249,19 @@ def _val_rows(run_dir: Path) -> list[str]:
 @pytest.mark.attack
 def test_killing_a_validation_worker_keeps_the_results_and_the_weights(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
-    argv = [*_fit(tmp_path / "calm"), "--val-every", "10", "--max-steps", "30"]
-    calm = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+
+    def argv(out: Path) -> list[str]:  # 16 validation scenes: a pass of ~100 batches, and a
+        # worker killed early in it still has batches to hand over (so its death is seen)
+        cmd = [*_fit(out), "--val-every", "10", "--max-steps", "30"]
+        cmd[cmd.index("--data") + 1] = cmd[cmd.index("--data") + 1].replace("val_scenes=2",
+                                                                           "val_scenes=16")
+        return cmd
+
+    calm = subprocess.run(argv(tmp_path / "calm"), env=env, capture_output=True, text=True,
+                          timeout=600)
     assert calm.returncode == 0, calm.stderr
-    proc = subprocess.Popen([*_fit(tmp_path / "chaos"), "--val-every", "10", "--max-steps",
-                             "30"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(argv(tmp_path / "chaos"), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 300
     while len(_children(proc.pid)) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)  # the training loader's two workers, alive for the whole run

@@ -37,10 +37,26 @@ class WorkerDied(RuntimeError):
 
 
 def is_worker_death(exc: BaseException) -> bool:
-    """True for torch's "a DataLoader worker process died" errors."""
+    """True for torch's "a DataLoader worker process died" errors, and for a connection
+    error in the hand-over of a batch from a worker (a tensor's file descriptor is fetched
+    from the worker: one killed mid-transfer resets that connection before torch sees it
+    dead). An error a worker raised itself comes re-raised as "Caught ... in DataLoader
+    worker process N": not a death."""
     text = str(exc)
+    if isinstance(exc, ConnectionError):
+        return "in DataLoader worker process" not in text and _in_multiprocessing(exc)
     return isinstance(exc, RuntimeError) and bool(_DEATH.search(text)) and (
         "killed by signal" in text or "exited unexpectedly" in text)
+
+
+def _in_multiprocessing(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised inside the standard library's ``multiprocessing``."""
+    tb = exc.__traceback__
+    while tb is not None:
+        if "multiprocessing" in tb.tb_frame.f_code.co_filename:
+            return True
+        tb = tb.tb_next
+    return False
 
 
 class RestartingLoader:
@@ -64,12 +80,13 @@ class RestartingLoader:
         while True:
             try:
                 batch = next(self._it)
-            except RuntimeError as e:
+            except (RuntimeError, ConnectionError) as e:
                 if not is_worker_death(e):
                     raise
                 self._in_a_row += 1
                 self.restarts += 1
-                first = str(e).strip().splitlines()[0]
+                first = str(e).strip().splitlines()[0] if isinstance(e, RuntimeError) else (
+                    f"a DataLoader worker died handing over a batch ({type(e).__name__}: {e})")
                 if self._in_a_row > self._max:
                     raise WorkerDied(f"DataLoader workers died {self._in_a_row} times in a row "
                                      f"at batch {self._served + 1} ({first}); out of memory? "
