@@ -20,7 +20,10 @@ Recipes of every method:
   L1 on log depth, prediction heads started at 10 m).
 - ``sr1`` (supervised): ``v1`` with peak LR 2e-3, 50 warm-up steps and a cosine decay fitted
   to the run's steps or time budget. The best row of the 600-step, one-seed proxy screen
-  (docs/speedrun.md), and better than ``v1`` there on Abs Rel, RMSE and d<1.25 together, so
+  (docs/speedrun.md), and better than ``v1`` there on Abs Rel, RMSE and d<1.25 together; the
+  supervised default until ``sr2``.
+- ``sr2`` (supervised): ``sr1`` at peak LR 4e-3, better than ``sr1`` on the three metrics
+  together in the same screen (8e-3 traded Abs Rel for RMSE; a linear decay was level), so
   it is the supervised default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
@@ -48,7 +51,8 @@ _ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_dec
 #: ``{method: {recipe: {section: {field: value}}}}``; ``options`` = the method's options.
 RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "supervised": {"original": _ORIGINAL_2017, "v1": {},
-                   "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}}},
+                   "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}},
+                   "sr2": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
                      "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,
@@ -59,7 +63,7 @@ RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 }
 
 #: The recipe of a new ``fit`` run without ``--recipe``, per method.
-DEFAULT_RECIPES: dict[str, str] = {"supervised": "sr1", "unsupervised": "v1", "sfmlearner": "v1"}
+DEFAULT_RECIPES: dict[str, str] = {"supervised": "sr2", "unsupervised": "v1", "sfmlearner": "v1"}
 
 
 def recipe_names(method: str) -> tuple[str, ...]:
