@@ -271,7 +271,7 @@ def fit(cfg: RunConfig, run_dir: str | Path, resume: bool = False) -> dict[str, 
             if budget_s:
                 now_s = min(budget_s, int(clock.elapsed()))
                 bar.update(now_s - bar.n)
-                lines.update(extra=f"step {step}, {status}", done=now_s)
+                lines.update(extra=", ".join(filter(None, (f"step {step}", status))), done=now_s)
             else:
                 bar.update(1)
                 lines.update(1, status)
