@@ -77,15 +77,13 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
 
     from stillbox_gen import pipeline
-    from stillbox_gen.world.materials import shaded_meshes
-    from stillbox_gen.world.meshes import scene_meshes
     from stillbox_gen.world.textures import TextureBank
 
     rows = []
     bank = TextureBank.bundled()
     for res in args.resolutions:
         for mode in args.materials:
-            rows.append(_measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes))
+            rows.append(_measure(args, res, mode, bank, pipeline))
         if args.stock_pyrender:
             rows[-1] = rows[-1][:-1] + (_stock_pyrender(args, res),)
 
@@ -108,7 +106,7 @@ def main(argv=None) -> None:
               f"{cells} |")
 
 
-def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tuple:
+def _measure(args, res, mode, bank, pipeline) -> tuple:
     """One row: render-only and end-to-end fps at ``res`` with materials ``mode``."""
     cfgs = {enc: preset_config("stillbox").override({
         "num_scenes": args.scenes, "seed": 0,
@@ -121,13 +119,10 @@ def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tu
     cfg = cfgs[args.jpeg_encoder[0]]
     renderer = make_renderer("gl", cfg, bank)
     specs = [pipeline.build_scene(cfg, i, bank) for i in range(args.scenes)]
-    scenes = []
-    for s in specs:
-        meshes = scene_meshes(s.scene)
-        if mode != "matte":
-            meshes = shaded_meshes(s.scene, meshes, cfg.materials, 0.5 * s.motion.path_end())
-        scenes.append((meshes, s.motion.poses()))
-    tris = np.mean([sum(m.num_faces for m in ms.values()) for ms, _ in scenes])
+    # What the renderer draws, built beforehand (pipeline.scene_geometry: merged meshes in
+    # matte mode, draws of cached templates with materials).
+    scenes = [(pipeline.scene_geometry(cfg, s), s.motion.poses()) for s in specs]
+    tris = np.mean([_triangles(ms) for ms, _ in scenes])
     prims = np.mean([len(s.scene.primitives) for s in specs])
     K = intrinsics_from_fov(res, res, cfg.render.hfov_deg)
     n_frames = args.scenes * args.frames
@@ -152,6 +147,13 @@ def _measure(args, res, mode, bank, pipeline, scene_meshes, shaded_meshes) -> tu
     return (res, mode, prims, tris, n_frames / cpu_r, n_frames / wall_r,
             [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0]) for e in cfgs],
             None)
+
+
+def _triangles(geometry) -> int:
+    """Triangles drawn per frame: merged meshes (dict) or ``world.instances.SceneDraws``."""
+    if isinstance(geometry, dict):
+        return sum(m.num_faces for m in geometry.values())
+    return sum(d.count for d in geometry.draws)
 
 
 def _stock_pyrender(args, res: int) -> dict:

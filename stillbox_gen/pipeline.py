@@ -21,7 +21,7 @@ from .core.splits import SPLITS, SceneSplits
 from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
-from .world.materials import sample_materials, shaded_meshes, with_materials
+from .world.materials import sample_materials, with_materials
 from .world.scene import Scene, sample_scene
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
@@ -79,19 +79,29 @@ def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> Sc
 
 def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, renderer,
                   resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
-    """Draw scene ``scene_index``, build its meshes once and render every frame at each of
-    ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that order)."""
-    from .world.meshes import scene_meshes
-
+    """Draw scene ``scene_index``, build what the renderer draws once and render every frame
+    at each of ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that
+    order): matte scenes as merged world-frame meshes (format 3's frames), scenes with
+    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`)."""
     spec = build_scene(cfg, scene_index, bank)
-    meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it
-    if cfg.materials.mode != "matte":  # the cube map is seen from the middle of the path
-        meshes = shaded_meshes(spec.scene, meshes, cfg.materials, 0.5 * spec.motion.path_end())
+    meshes = scene_geometry(cfg, spec)  # the same object for every frame: renderers cache on it
     poses = spec.motion.poses()
     for r in resolutions:
         K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
         rgb, depth = renderer.render_sequence(meshes, poses, K, r, r)
         yield SceneFrames(spec, r, K, poses, rgb, depth)
+
+
+def scene_geometry(cfg: GeneratorConfig, spec: SceneSpec):
+    """What a renderer draws for ``spec``: ``texture id -> MeshData`` in matte mode, else a
+    ``world.instances.SceneDraws`` whose cube map is seen from the middle of the path."""
+    if cfg.materials.mode == "matte":
+        from .world.meshes import scene_meshes
+
+        return scene_meshes(spec.scene)
+    from .world.instances import scene_draws
+
+    return scene_draws(spec.scene, cfg.materials, 0.5 * spec.motion.path_end())
 
 
 # ----------------------------------------------------------------------------- planning

@@ -46,9 +46,10 @@ if not hasattr(np, "infty"):  # numpy >= 2: pyrender.mesh uses np.infty
 
 assert os.environ.get("PYOPENGL_PLATFORM") in ("egl", "osmesa"), "set PYOPENGL_PLATFORM first"
 
-from ..world.materials import WALL_ATTRIBUTES  # noqa: E402
+from ..world.instances import SceneDraws  # noqa: E402
 from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
+from .instanced import SceneBuffers, draw_items  # noqa: E402
 from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 from .shading import (  # noqa: E402
@@ -61,10 +62,6 @@ from .shading import (  # noqa: E402
 )
 
 gl: GLFunctions | None = None  # the entry points, resolved once per process (first context)
-
-def _f32(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.float32)
-
 
 _FLIP_ROWS = np.diag([1.0, -1.0, 1.0, 1.0])  # GL rows are bottom-up; render them top-down
 _GL_TYPES = ("buffers", "vertex_arrays", "textures", "framebuffers", "renderbuffers", "programs")
@@ -130,9 +127,8 @@ class GLContext:
         self._material: MaterialProgram | None = None  # compiled on the first shaded scene
         self._shaded = False  # the current scene uses the material program
         self._cube: int | None = None  # the current scene's cube map
-        self._env_draws: list[tuple[int, int, int, int, int]] = []  # what the cube map shows
-        self._runs: list[tuple] = []  # material scenes: (tex, vao, byte offset, count, (8,) f32)
-        self._env_runs: list[tuple] = []
+        self._buffers: SceneBuffers | None = None  # material scenes (world.instances)
+        self._templates: dict = {}  # mesh template key -> (vao, vbo, ebo), kept per context
         self._driver_id: str | None = None
         self._zero4 = np.zeros(4, np.float32)
         self._one = np.ones(1, np.float32)
@@ -182,9 +178,9 @@ class GLContext:
         gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
 
-    def _draw(self, T_cam_world, clip_from_cam, runs=None):
+    def _draw(self, T_cam_world, clip_from_cam, items=None):
         """Clear the bound framebuffer and draw the current scene from ``T_cam_world``
-        (material scenes: ``runs``, default the scene's)."""
+        (material scenes: draw list ``items``, default the scene's)."""
         # rows flipped: GL reads rows bottom-up, the images are top-down
         PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
         zrow = T_cam_world[2].astype(np.float32)
@@ -203,15 +199,7 @@ class GLContext:
                 bind_vao(vao)
                 draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, None)
             return
-        set_material, loc = gl.glUniform4fv, self._material.loc["material"]
-        bound = None
-        for tex, vao, offset, count, attrs in self._runs if runs is None else runs:
-            if bound != (tex, vao):
-                bind_texture(A.GL_TEXTURE_2D, tex)
-                bind_vao(vao)
-                bound = (tex, vao)
-            set_material(loc, 2, attrs.ctypes.data)
-            draw(A.GL_TRIANGLES, count, A.GL_UNSIGNED_INT, offset)
+        draw_items(gl, self._material.loc, self._buffers.items if items is None else items)
 
     def _render_environment(self, shading):
         """The scene's cube map: six 90-degree views from ``shading.env_origin`` with the
@@ -224,7 +212,7 @@ class GLContext:
         gl.glFrontFace(A.GL_CCW)  # the face frames are mirrored: windings flip back
         gl.glReadBuffer(A.GL_COLOR_ATTACHMENT0)
         for i, T in enumerate(face_views(shading.env_origin)):
-            self._draw(T, clip, self._env_runs if self._env_draws else None)
+            self._draw(T, clip, self._buffers.env_items)
             gl.glReadPixels(0, 0, size, size, A.GL_RGB, A.GL_UNSIGNED_BYTE, faces[i].ctypes.data)
         gl.glFrontFace(A.GL_CW)
         gl.glUniform1f(self._material.loc["use_env"], 1.0)
@@ -262,52 +250,47 @@ class GLContext:
 
     @staticmethod
     def _signature(meshes) -> tuple:
+        if isinstance(meshes, SceneDraws):
+            return ("draws", id(meshes.draws))
         return tuple((k, id(v)) for k, v in meshes.items())
 
     def _load_scene(self, meshes):
+        """Upload a scene: ``texture id -> MeshData`` (the matte program) or a
+        ``world.instances.SceneDraws`` (the material program: cached templates)."""
         self._free_scene()
-        ids = list(meshes)
+        self._shaded = isinstance(meshes, SceneDraws)
+        ids = meshes.textures() if self._shaded else list(meshes)
         for tid in ids:
             self._texture(tid)
         self._evict_textures(keep=set(ids))
-        shading = getattr(meshes, "shading", None)
-        self._shaded = shading is not None
-        for tid, mesh in meshes.items():
-            vao, vbo, ebo, count = upload_mesh(gl, mesh, normals=self._shaded)
-            self._draws.append((self._textures[tid], vao, vbo, ebo, count))
-            if self._shaded:
-                self._runs += [(order, self._textures[tid], vao, 12 * f0, 3 * nf, _f32(attrs))
-                               for f0, nf, attrs, order in meshes.ranges[tid]]
-        gl.glBindVertexArray(0)
-        # front to back (ties keep their mesh order): hidden fragments fail the depth test early
-        self._runs = [r[1:] for r in sorted(self._runs, key=lambda r: r[0])]
-        if shading is None:
+        if not self._shaded:
+            for tid, mesh in meshes.items():
+                vao, vbo, ebo, count = upload_mesh(gl, mesh)
+                self._draws.append((self._textures[tid], vao, vbo, ebo, count))
+            gl.glBindVertexArray(0)
             gl.glUseProgram(self._program)
         else:
             if self._material is None:
                 gl.glBindVertexArray(self._dummy_vao)  # validation needs a bound VAO
                 self._material = MaterialProgram(gl)
                 gl.glBindVertexArray(0)
+            self._buffers = SceneBuffers(gl, meshes, self._templates, self._texture)
             gl.glUseProgram(self._material.program)
-            self._material.set_scene(gl, shading)
-            for tid, mesh in getattr(meshes, "environment", None) or ():
-                tex = self._texture(tid)
-                vao, vbo, ebo, count = upload_mesh(gl, mesh, normals=True)
-                self._env_draws.append((tex, vao, vbo, ebo, count))
-                self._env_runs.append((tex, vao, 0, count, _f32(WALL_ATTRIBUTES)))
-            gl.glBindVertexArray(0)
-            if shading.env_size:
-                self._render_environment(shading)
+            self._material.set_scene(gl, meshes.shading)
+            if meshes.shading.env_size:
+                self._render_environment(meshes.shading)
         self._check("scene upload")
         self._scene_ref = meshes
         self._scene_sig = self._signature(meshes)
 
     def _free_scene(self):
-        for draws in (self._draws, self._env_draws):
-            if draws:  # one call per object type
-                gl.delete(gl.glDeleteVertexArrays, [d[1] for d in draws])
-                gl.delete(gl.glDeleteBuffers, [b for d in draws for b in d[2:4]])
-        self._draws, self._env_draws, self._runs, self._env_runs = [], [], [], []
+        if self._draws:  # one call per object type
+            gl.delete(gl.glDeleteVertexArrays, [d[1] for d in self._draws])
+            gl.delete(gl.glDeleteBuffers, [b for d in self._draws for b in d[2:4]])
+        self._draws = []
+        if self._buffers is not None:
+            self._buffers.free(gl)
+            self._buffers = None
         if self._cube is not None:
             gl.delete(gl.glDeleteTextures, [self._cube])
             self._cube = None
@@ -361,7 +344,8 @@ class GLContext:
         }
         out = {name: sum(bool(fn(i)) for i in range(1, 4096)) for name, fn in probes.items()}
         out["cached_textures"] = len(self._textures)
-        out["scene_draws"] = len(self._draws)
+        out["scene_draws"] = len(self._draws) + len(self._buffers.items if self._buffers else ())
+        out["cached_templates"] = len(self._templates)
         out["framebuffer_sizes"] = len(self._fbos)
         return out
 
@@ -374,6 +358,10 @@ class GLContext:
         try:
             self._make_current()
             self._free_scene()
+            for vao, vbo, ebo in self._templates.values():
+                gl.delete(gl.glDeleteVertexArrays, [vao])
+                gl.delete(gl.glDeleteBuffers, [vbo, ebo])
+            self._templates.clear()
             gl.delete(gl.glDeleteTextures, self._textures.values())
             self._textures.clear()
             for fbo, rbs in self._fbos.values():

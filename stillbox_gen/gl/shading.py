@@ -76,24 +76,41 @@ void main() {
 
 MAX_LIGHTS = 8
 
+#: The material program's vertex stage: one template per (kind, tessellation), cached on the
+#: GPU (world.mesh_templates), evaluated per draw from uniforms (one draw per primitive, walls
+#: per texture); ``v_id`` carries the object's id (0 = walls, i + 1 = primitive i) to the
+#: fragment stage as a flat varying.
 VERTEX = """
 #version 330 core
-layout(location = 0) in vec3 position;   // world frame, metres
-layout(location = 1) in vec2 uv;
-layout(location = 3) in vec3 normal;     // world frame, unit
+layout(location = 0) in vec3 p1;         // object frame; position = p1 s.x + p2 s.y
+layout(location = 1) in vec3 p2;
+layout(location = 2) in vec3 n1;         // normal direction = n1 s.z + n2 s.w
+layout(location = 3) in vec3 n2;
+layout(location = 4) in vec2 u0;         // uv = u0 + u1 t.x + u2 t.y + developed cone term
+layout(location = 5) in vec2 u1;
+layout(location = 6) in vec2 u2;
+layout(location = 7) in vec2 dev;
 uniform mat4 PV;
 uniform vec4 zrow;
+uniform vec4 placement[8];  // rows 0-2: T_world_obj (3x4); 3-5: its inverse transpose; 6: s; 7: t
+uniform int object_id;
 out vec2 v_uv;
 out float v_z;
 out vec3 v_pos;
 out vec3 v_nrm;
+flat out int v_id;
 void main() {
-    vec4 p = vec4(position, 1.0);
+    vec4 s = placement[6], t = placement[7];
+    vec4 q = vec4(p1 * s.x + p2 * s.y, 1.0);
+    vec4 p = vec4(dot(placement[0], q), dot(placement[1], q), dot(placement[2], q), 1.0);
+    vec3 n = n1 * s.z + n2 * s.w;
+    float a = t.z * dev.y;
     gl_Position = PV * p;
     v_z = dot(zrow, p);
-    v_uv = uv;
-    v_pos = position;
-    v_nrm = normal;
+    v_uv = u0 + u1 * t.x + u2 * t.y + dev.x * vec2(sin(a), -cos(a));
+    v_pos = p.xyz;
+    v_nrm = vec3(dot(placement[3].xyz, n), dot(placement[4].xyz, n), dot(placement[5].xyz, n));
+    v_id = object_id;
 }
 """
 
@@ -193,7 +210,7 @@ class MaterialProgram:
     """The compiled material program and its uniform locations (one per GL context)."""
 
     NAMES = ("PV", "zrow", "tex", "env", "lights", "n_lights", "ambient", "exposure", "eye",
-             "use_env", "env_lod", "material")
+             "use_env", "env_lod", "material", "placement", "object_id")
 
     def __init__(self, gl):
         self.program = compile_program(gl, VERTEX, FRAGMENT, validate=False)

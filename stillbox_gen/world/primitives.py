@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import PRIMITIVE_KINDS
+from . import mesh_templates as mt
 from .geometry import invert_transform
 from .mesh_primitives import (
     MeshData,
@@ -73,6 +74,11 @@ class PrimitiveKind:
         (:func:`stillbox_gen.gl.fake.synthetic_meshes`); None: the kind is not in them.
     clearance: ``(T_obj_world (M, 4, 4), params list, path_end (3,)) -> (M,)`` exact distances
         from the camera path to the solid shapes; None: the bounding sphere (a lower bound).
+    template: ``segments -> MeshTemplate``: the kind's mesh as a template the renderer's vertex
+        stage evaluates (:mod:`stillbox_gen.world.mesh_templates`), cached per tessellation;
+        None: each primitive's :attr:`mesh` is carried as-is (slower, the same pixels).
+    coefficients: ``(params, segments) -> (s (4,), t (4,))`` that turn :attr:`template` into
+        :attr:`mesh`, or None for params the template cannot represent (carried as-is).
     """
 
     name: str
@@ -87,6 +93,8 @@ class PrimitiveKind:
     support_neg: Support | None = None
     fake_shape: Callable[[float, np.random.Generator], Any] | None = None
     clearance: Callable[[np.ndarray, list, np.ndarray], np.ndarray] | None = None
+    template: Callable[[tuple[int, ...]], Any] | None = None
+    coefficients: Callable[[dict, tuple[int, ...]], Any] | None = None
 
     def segments_of(self, scene_cfg) -> tuple[int, ...]:
         """The tessellation a ``SceneConfig`` gives this kind (its :attr:`config_keys`)."""
@@ -214,7 +222,8 @@ _RECORDS = (
         support=lambda a, b, n: 0.5 * a * np.abs(n).sum(-1),
         bounding_radius=lambda p: 0.5 * float(np.linalg.norm(p["extents"])),
         mesh=lambda p, seg: cube_mesh(p["extents"]),
-        fake_shape=_fake_cube, clearance=_cube_clearance),
+        fake_shape=_fake_cube, clearance=_cube_clearance,
+        template=mt.cube_template, coefficients=mt.cube_coefficients),
     PrimitiveKind(
         name="sphere", params=("radius",), config_keys=("sphere_segments",), n_segments=2,
         shape=lambda size, aspect: (0.5 * size, 0.0, 0.5 * size),
@@ -222,14 +231,15 @@ _RECORDS = (
         support=lambda a, b, n: a + 0 * n[..., 2],
         bounding_radius=lambda p: p["radius"],
         mesh=lambda p, seg: sphere_mesh(p["radius"], *seg),
-        fake_shape=_fake_sphere),
+        fake_shape=_fake_sphere, template=mt.sphere_template,
+        coefficients=mt.sphere_coefficients),
     PrimitiveKind(
         name="cone", params=("radius", "height"), config_keys=("revolve_segments",),
         n_segments=1, shape=_revolved_shape,
         params_of=lambda a, b: {"radius": a, "height": b},
         support=_cone_support, support_neg=_cone_support_neg, bounding_radius=_revolved_bound,
         mesh=lambda p, seg: cone_mesh(p["radius"], p["height"], *seg),
-        fake_shape=_fake_cone),
+        fake_shape=_fake_cone, template=mt.cone_template, coefficients=mt.cone_coefficients),
     PrimitiveKind(
         name="torus", params=("major_radius", "minor_radius"), config_keys=("torus_segments",),
         n_segments=2, shape=_torus_shape,
@@ -237,14 +247,16 @@ _RECORDS = (
         support=_torus_support,
         bounding_radius=lambda p: p["major_radius"] + p["minor_radius"],
         mesh=lambda p, seg: torus_mesh(p["major_radius"], p["minor_radius"], *seg),
-        fake_shape=_fake_torus),
+        fake_shape=_fake_torus, template=mt.torus_template,
+        coefficients=mt.torus_coefficients),
     # Not in the synthetic test scenes: they predate it, and adding it would change them.
     PrimitiveKind(
         name="cylinder", params=("radius", "height"), config_keys=("revolve_segments",),
         n_segments=1, shape=_revolved_shape,
         params_of=lambda a, b: {"radius": a, "height": b},
         support=_cylinder_support, bounding_radius=_revolved_bound,
-        mesh=lambda p, seg: cylinder_mesh(p["radius"], p["height"], *seg)),
+        mesh=lambda p, seg: cylinder_mesh(p["radius"], p["height"], *seg),
+        template=mt.cylinder_template, coefficients=mt.cylinder_coefficients),
 )
 
 #: name -> record; the order is the kind code (tests register extra kinds with setitem).

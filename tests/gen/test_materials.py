@@ -15,7 +15,8 @@ from stillbox_gen.core.presets import preset_config
 from stillbox_gen.gl.renderer import PyrenderRenderer
 from stillbox_gen.pipeline import build_scene
 from stillbox_gen.world.geometry import make_transform
-from stillbox_gen.world.materials import Material, sample_materials, shaded_meshes
+from stillbox_gen.world.instances import scene_draws
+from stillbox_gen.world.materials import Material, sample_materials
 from stillbox_gen.world.meshes import scene_meshes
 from stillbox_gen.world.scene import Box, Light, Primitive, Scene, SceneError
 from stillbox_gen.world.textures import TextureBank
@@ -110,7 +111,7 @@ def gl():
 
 def render(gl, scene, cfg):
     """128 px from the origin looking down +z, the cube map seen from the origin too."""
-    meshes = shaded_meshes(scene, scene_meshes(scene), cfg, np.zeros(3))
+    meshes = scene_draws(scene, cfg, np.zeros(3))
     return gl.render(meshes, np.eye(4), K, 128, 128)
 
 
@@ -155,7 +156,7 @@ def test_depth_does_not_depend_on_the_material(gl):
     r = PyrenderRenderer(bank.get, shading="lit", ambient=cfg.render.ambient)
     try:
         meshes = scene_meshes(spec.scene)
-        shaded = shaded_meshes(spec.scene, meshes, cfg.materials, 0.5 * spec.motion.path_end())
+        shaded = scene_draws(spec.scene, cfg.materials, 0.5 * spec.motion.path_end())
         T = spec.motion.poses()[4]
         K64 = np.array([[32.0, 0, 32], [0, 32.0, 32], [0, 0, 1]])
         rgb_m, depth_m = r.render(meshes, T, K64, 64, 64)
@@ -163,7 +164,13 @@ def test_depth_does_not_depend_on_the_material(gl):
         rgb_m2, _ = r.render(meshes, T, K64, 64, 64)  # back to the matte program
     finally:
         r.close()
-    assert depth_m.tobytes() == depth_s.tobytes()
+    # The material program puts each template's vertices in the world on the GPU (float32),
+    # the matte program draws the CPU's float64 world positions rounded to float32: the same
+    # surfaces to float32 rounding, not always the same bits.
+    hit = depth_m > 0
+    assert np.array_equal(hit, depth_s > 0) and hit.mean() > 0.999
+    rel = np.abs(depth_s[hit].astype(np.float64) - depth_m[hit]) / depth_m[hit]
+    assert rel.max() <= 1e-4 and np.median(rel) <= 1e-6, (rel.max(), np.median(rel))
     assert rgb_m2.tobytes() == rgb_m.tobytes() and rgb_s.tobytes() != rgb_m.tobytes()
 
 
