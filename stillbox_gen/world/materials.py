@@ -18,6 +18,7 @@ map, 0 = not).
 from __future__ import annotations
 
 import colorsys
+import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
@@ -120,9 +121,19 @@ def with_materials(scene, materials: tuple[Material, ...]):
     """``scene`` with primitive i given ``materials[i]`` (a new Scene; the rest shared)."""
     if len(materials) != len(scene.primitives):
         raise MaterialError(f"{len(materials)} materials for {len(scene.primitives)} primitives")
-    prims = tuple(dataclasses.replace(p, material=m)
-                  for p, m in zip(scene.primitives, materials, strict=True))
-    return dataclasses.replace(scene, primitives=prims)
+    return dataclasses.replace(scene, primitives=tuple(
+        _with_material(p, m) for p, m in zip(scene.primitives, materials, strict=True)))
+
+
+def _with_material(p, m: Material):
+    """``dataclasses.replace(p, material=m)`` without re-running the primitive's validation
+    (its fields are already checked and frozen; a material is not validated there): a
+    shallow copy with its own params dict, the read-only transform shared."""
+    q = copy.copy(p)
+    object.__setattr__(q, "params", {k: (list(v) if isinstance(v, list) else v)
+                                     for k, v in p.params.items()})
+    object.__setattr__(q, "material", m)
+    return q
 
 
 # ----------------------------------------------------------------------------- render side
