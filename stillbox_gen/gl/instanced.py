@@ -2,8 +2,9 @@
 
 Works on the current context (``gl``: :class:`.api.GLFunctions`) for
 :mod:`stillbox_gen.gl.context`. A scene arrives as ``world.instances.SceneDraws``: templates
-shared between scenes (keys ``("kind", ...)``) are uploaded once per context and kept; a
-scene's own (its walls, ``("scene", ...)``) are uploaded with it and freed with it. A draw
+shared between scenes (every key but ``("scene", ...)``: the kinds', the walls') are uploaded
+once per context and kept; a scene's own (``("scene", ...)``: a primitive without a template)
+are uploaded with it and freed with it. A draw
 list item is ``(texture name, vao, byte offset, index count, object address, material
 address, object id)``; the addresses point into two arrays the :class:`SceneBuffers` keeps
 alive, so a frame passes them to ``glUniform4fv`` without building ctypes objects.
@@ -48,7 +49,7 @@ class SceneBuffers:
         self.own: list[tuple[int, int, int]] = []  # this scene's (vao, vbo, ebo), freed with it
         vaos: dict = {}
         for key, tpl in scene.templates.items():
-            if key[0] != "kind":
+            if key[0] == "scene":
                 vaos[key] = upload_template(gl, tpl)
                 self.own.append(vaos[key])
             else:

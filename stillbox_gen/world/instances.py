@@ -20,12 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .materials import WALL_ATTRIBUTES, Material, SceneShading
-from .mesh_primitives import _segments
-from .mesh_templates import BAKED_S, ZERO_T, baked_template
-from .meshes import box_meshes, merge_meshes
+from .mesh_primitives import _positive, _segments
+from .mesh_templates import BAKED_S, ZERO_T, baked_template, wall_coefficients, walls_template
 from .primitives import KINDS
 
-WALLS = ("scene", "walls")  # template key of the scene's walls (world frame)
+WALLS = ("walls",)  # template key of the box's walls (the unit box, shared by every scene)
 _TEXTURED = Material("textured").attributes()
 _WALL_ORDER = float("inf")
 
@@ -84,8 +83,10 @@ def scene_draws(scene, cfg, env_origin) -> SceneDraws:
     point (m) the cube map is seen from."""
     box = scene.box
     mid = np.asarray(env_origin, np.float64).reshape(3)
-    walls = box_meshes(box.extents, box.T_world_box, box.textures, box.texture_scale)
-    templates: dict = {WALLS: baked_template(merge_meshes([m for _, m in walls]))}
+    if len(box.textures) != 6:
+        raise ValueError(f"a box needs 6 wall textures, got {box.textures!r}")
+    e = np.array([_positive("box extent", x) for x in box.extents], np.float64)
+    templates: dict = {WALLS: walls_template()}
     prims = scene.primitives
     keys, s, t = [], np.zeros((len(prims), 4)), np.zeros((len(prims), 4))
     for i, p in enumerate(prims):
@@ -109,9 +110,12 @@ def scene_draws(scene, cfg, env_origin) -> SceneDraws:
                   (prims[i].material.attributes() if prims[i].material is not None
                    else _TEXTURED), i + 1)
              for i in np.argsort(dist, kind="stable").tolist()]
-    eye = _object_rows(np.eye(4)[None], BAKED_S[None], ZERO_T[None])[0]
-    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, eye, WALL_ATTRIBUTES, 0)
-                       for k, (tex, _) in enumerate(walls))
+    T_box = np.array(box.T_world_box, np.float64)
+    T_box[:3, :3] = T_box[:3, :3] * e  # the unit box scaled to the extents, then placed
+    wall_rows = _object_rows(np.repeat(T_box[None], 6, 0), np.tile(BAKED_S, (6, 1)),
+                             wall_coefficients(e, _positive("texture_scale", box.texture_scale)))
+    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, wall_rows[k], WALL_ATTRIBUTES, 0)
+                       for k, tex in enumerate(box.textures))
     lights = getattr(scene, "lights", ())
     reflects = any(p.material is not None and p.material.reflection for p in prims)
     shading = SceneShading(

@@ -28,6 +28,7 @@ from functools import lru_cache
 import numpy as np
 
 from .mesh_primitives import (
+    _CORNERS,
     _CUBE_NORMALS,
     _CUBE_UV,
     _QUAD_FACES_U32,
@@ -99,6 +100,28 @@ def baked_template(mesh: MeshData) -> MeshTemplate:
 
 
 # ------------------------------------------------------------------------------- the kinds
+
+
+@lru_cache(maxsize=1)
+def walls_template() -> MeshTemplate:
+    """The box's six inward walls (box_meshes' order and faces: wall k = faces 2k, 2k + 1) on
+    the unit box ``|x_i| <= 1/2``: drawn with ``T_world_box diag(extents)`` as the transform
+    and, per wall, ``t = (e_T, e_B, 0, 0) / texture_scale`` (its side lengths along its
+    texture axes, :func:`wall_coefficients`): ``uv = corner (s, r) * t[:2]``."""
+    pos, _, nrm = _QUADS[True]
+    corners = np.broadcast_to(_CORNERS[None], (6, 4, 2)).reshape(-1, 2)
+    z = np.zeros(24)
+    return _template(24, _QUAD_FACES_U32, p1=pos.reshape(-1, 3), n1=nrm.reshape(-1, 3),
+                     u1=np.stack([corners[:, 0], z], 1), u2=np.stack([z, corners[:, 1]], 1))
+
+
+def wall_coefficients(extents, texture_scale: float) -> np.ndarray:
+    """``(6, 4) float64``: each wall's ``t`` for :func:`walls_template`."""
+    e = np.asarray(extents, np.float64)
+    t = np.zeros((6, 4))
+    t[:, :2] = e[_QUADS[True][1]] / float(texture_scale)
+    return t
+
 
 
 @lru_cache(maxsize=8)

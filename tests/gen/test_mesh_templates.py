@@ -119,3 +119,29 @@ def test_depth_of_template_draws_matches_raycast_on_cpu_meshes():
             check_depth(depth, raycast_depth(scene_meshes(spec.scene), T, f, W, W))
     finally:
         renderer.close()
+
+
+def test_wall_draws_evaluate_to_box_meshes():
+    """The walls template, scaled and placed per scene, is meshes.box_meshes' six walls (world
+    frame: positions, normals and UVs, the same faces)."""
+    from stillbox_gen.world.meshes import box_meshes
+
+    cfg = _cfg()
+    bank = TextureBank.bundled()
+    for i in range(3):
+        box = pipeline.build_scene(cfg, i, bank).scene.box
+        d = scene_draws(pipeline.build_scene(cfg, i, bank).scene, cfg.materials, np.zeros(3))
+        walls = [x for x in d.draws if x.object_id == 0]
+        ref = box_meshes(box.extents, box.T_world_box, box.textures, box.texture_scale)
+        for k, (x, (tex, m)) in enumerate(zip(walls, ref, strict=True)):
+            assert x.texture == tex and (x.first, x.count) == (2 * k, 2)
+            obj = x.object.astype(np.float64)
+            local = evaluate(d.templates[x.template], obj[6], obj[7])
+            v = slice(4 * k, 4 * k + 4)
+            pos = local.positions[v].astype(np.float64) @ obj[:3, :3].T + obj[:3, 3]
+            nrm = local.normals[v].astype(np.float64) @ obj[3:6, :3].T
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+            assert np.abs(pos - m.positions).max() <= 1e-5 * np.abs(m.positions).max()
+            assert np.abs(nrm - m.normals).max() <= 1e-6
+            assert np.abs(local.uv[v] - m.uv).max() <= 1e-5 * np.abs(m.uv).max()
+            assert np.array_equal(local.faces[2 * k:2 * k + 2] - 4 * k, m.faces)
