@@ -19,9 +19,18 @@ from . import api as A
 
 
 def upload_template(gl, template: MeshTemplate) -> tuple[int, int, int]:
-    """A template's vertices (attribute locations 0..7 in :data:`COLUMNS` order, float32) and
-    faces in a new VAO; returns ``(vao, vbo, ebo)``."""
-    data = np.ascontiguousarray(template.vertices, np.float32)
+    """A template's vertices and faces in a new VAO; returns ``(vao, vbo, ebo)``. Only the
+    columns that are not all zero are stored (attribute locations 0..7 in :data:`COLUMNS`
+    order, float32, interleaved); the others stay disabled and read the generic attribute
+    value, 0 (GL's default, never changed here): a sphere fetches 8 floats a vertex, not 20
+    (vertex fetch is a large share of a 64 px frame on llvmpipe)."""
+    used, o = [], 0
+    for loc, (name, size) in enumerate(COLUMNS):
+        if np.any(template.vertices[:, o:o + size]):
+            used.append((loc, o, size))
+        o += size
+    data = np.ascontiguousarray(
+        np.concatenate([template.vertices[:, a:a + n] for _, a, n in used], 1), np.float32)
     faces = np.ascontiguousarray(template.faces, np.uint32)
     vao = gl.gen(gl.glGenVertexArrays, 1)[0]
     gl.glBindVertexArray(vao)
@@ -29,7 +38,7 @@ def upload_template(gl, template: MeshTemplate) -> tuple[int, int, int]:
     gl.glBindBuffer(A.GL_ARRAY_BUFFER, vbo)
     gl.glBufferData(A.GL_ARRAY_BUFFER, data.nbytes, data.ctypes.data, A.GL_STATIC_DRAW)
     offset, stride = 0, 4 * data.shape[1]
-    for loc, (_, size) in enumerate(COLUMNS):
+    for loc, _, size in used:
         gl.glEnableVertexAttribArray(loc)
         gl.glVertexAttribPointer(loc, size, A.GL_FLOAT, A.GL_FALSE, stride, offset)
         offset += 4 * size
@@ -88,7 +97,7 @@ def draw_items(gl, loc: dict, items) -> None:
         if vao != vao_bound:
             bind_vao(vao)
             vao_bound = vao
-        if oid != id_bound:
+        if oid != id_bound and li >= 0:  # -1: no fragment stage reads the id
             set1(li, oid)
             id_bound = oid
         set4(lo, 8, obj)
