@@ -130,27 +130,26 @@ class ShardWriter:
         if self.stage_dir.exists():  # left over by a crashed run: redo from scratch
             shutil.rmtree(self.stage_dir)
         self.stage_dir.mkdir(parents=True)
+        self._stage = os.fspath(self.stage_dir)  # frames are joined as strings (per-frame cost)
 
     def write_frame(self, scene_pos: int, frame: int, rgb: np.ndarray, depth: np.ndarray) -> None:
         """rgb ``(H, W, 3) uint8``; depth ``(H, W) float32`` metres (z-depth)."""
-        img_path = self.stage_dir / index.image_name(scene_pos, frame, self.image_format)
+        stage = self._stage
         data = encode_image(rgb, self.output)
-        img_path.write_bytes(data)
+        _write_file(f"{stage}/{index.image_name(scene_pos, frame, self.image_format)}", data)
         self.bytes_written += len(data)
-        depth_path = self.stage_dir / index.depth_name(scene_pos, frame, self.depth_format)
+        depth_path = f"{stage}/{index.depth_name(scene_pos, frame, self.depth_format)}"
         if self.depth_format == "npy":
             # np.save's own bytes (cached header + raw data), written without an extra copy
             depth = np.ascontiguousarray(depth, dtype=np.float32)
             head = npy_bytes_header(depth.shape)
-            with open(depth_path, "wb") as f:
-                f.write(head)
-                f.write(memoryview(depth).cast("B"))
+            _write_file(depth_path, head, memoryview(depth).cast("B"))
             self.bytes_written += len(head) + depth.nbytes
         else:
             from .exr import write_exr_depth
 
-            write_exr_depth(depth_path, depth, self.output.exr_compression)
-            self.bytes_written += depth_path.stat().st_size
+            write_exr_depth(Path(depth_path), depth, self.output.exr_compression)
+            self.bytes_written += os.stat(depth_path).st_size
 
     def publish(self, metadata: dict) -> Path:
         """Write metadata.json last, fsync, and move the shard into the resolution root."""
@@ -164,6 +163,24 @@ class ShardWriter:
             shutil.rmtree(self.final_dir)
         os.replace(self.stage_dir, self.final_dir)
         return self.final_dir
+
+
+def _write_file(path: str, *chunks) -> None:
+    """Create ``path`` (mode 0o666 less the umask, as ``open(path, "wb")``) holding ``chunks``
+    (bytes-like) in order, with plain ``os`` calls: half the CPU cost of a Python file object
+    for a 64 px frame's two small files, the same bytes."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+    try:
+        views = [memoryview(c).cast("B") for c in chunks]
+        while views:
+            n = os.writev(fd, views)
+            while views and n >= len(views[0]):  # drop what was written (short writes are rare)
+                n -= len(views[0])
+                views.pop(0)
+            if views and n:
+                views[0] = views[0][n:]
+    finally:
+        os.close(fd)
 
 
 def _fsync_dir_files(d: Path) -> None:

@@ -25,7 +25,7 @@ def upload_template(gl, template: MeshTemplate) -> tuple[int, int, int]:
     value, 0 (GL's default, never changed here): a sphere fetches 8 floats a vertex, not 20
     (vertex fetch is a large share of a 64 px frame on llvmpipe)."""
     used, o = [], 0
-    for loc, (name, size) in enumerate(COLUMNS):
+    for loc, (_, size) in enumerate(COLUMNS):
         if np.any(template.vertices[:, o:o + size]):
             used.append((loc, o, size))
         o += size

@@ -243,3 +243,25 @@ def test_cached_mipmaps_render_the_same_bytes(tmp_path, monkeypatch):
     for f in frames[1:]:
         for a, b in zip(frames[0], f, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_shard_writer_files_are_encode_image_and_np_save_bytes(tmp_path, monkeypatch):
+    """write_frame writes with plain os calls (writev): the files hold exactly the encoder's
+    bytes and np.save's, also when the kernel takes the data in short pieces."""
+    import io
+
+    from stillbox_gen.dataset import writer as W
+
+    cfg = preset_config("stillbox")
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    depth = rng.uniform(1, 90, (64, 64)).astype(np.float32)
+    real = W.os.writev
+    monkeypatch.setattr(W.os, "writev", lambda fd, bufs: real(fd, [bytes(bufs[0])[:1000]]))
+    w = W.ShardWriter(tmp_path, 64, "0000", cfg.output)
+    w.write_frame(3, 7, rgb, depth)
+    buf = io.BytesIO()
+    np.save(buf, depth, allow_pickle=False)
+    assert (w.stage_dir / "Depth_0003_07.npy").read_bytes() == buf.getvalue()
+    assert (w.stage_dir / "RGB_0003_07.jpg").read_bytes() == W.encode_image(rgb, cfg.output)
+    assert w.bytes_written == len(buf.getvalue()) + len(W.encode_image(rgb, cfg.output))

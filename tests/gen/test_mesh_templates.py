@@ -145,3 +145,4 @@ def test_wall_draws_evaluate_to_box_meshes():
             assert np.abs(nrm - m.normals).max() <= 1e-6
             assert np.abs(local.uv[v] - m.uv).max() <= 1e-5 * np.abs(m.uv).max()
             assert np.array_equal(local.faces[2 * k:2 * k + 2] - 4 * k, m.faces)
+
