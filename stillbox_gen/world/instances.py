@@ -21,7 +21,7 @@ import numpy as np
 
 from .materials import WALL_ATTRIBUTES, Material, SceneShading
 from .mesh_primitives import _positive, _segments
-from .mesh_templates import BAKED_S, ZERO_T, baked_template, wall_coefficients, walls_template
+from .mesh_templates import BAKED_S, baked_template, wall_coefficients, walls_template
 from .primitives import KINDS
 
 WALLS = ("walls",)  # template key of the box's walls (the unit box, shared by every scene)
@@ -88,33 +88,40 @@ def scene_draws(scene, cfg, env_origin) -> SceneDraws:
     e = np.array([_positive("box extent", x) for x in box.extents], np.float64)
     templates: dict = {WALLS: walls_template()}
     prims = scene.primitives
-    keys, s, t = [], np.zeros((len(prims), 4)), np.zeros((len(prims), 4))
+    n = len(prims)
+    # One transform per primitive, then the six walls' (the unit box scaled, then placed).
+    T = np.empty((n + 6, 4, 4))
+    s, t = np.zeros((n + 6, 4)), np.zeros((n + 6, 4))
+    keys, segs = [], {}
     for i, p in enumerate(prims):
         rec = KINDS[p.kind]
-        seg = _segments(p.kind, p.segments, rec.n_segments) if rec.n_segments else ()
+        seg = segs.get((p.kind, p.segments))
+        if seg is None:
+            seg = segs[p.kind, p.segments] = (
+                _segments(p.kind, p.segments, rec.n_segments) if rec.n_segments else ())
         coef = rec.coefficients(p.params, seg) if rec.template is not None else None
         if coef is None:  # no template fits: this primitive's own mesh, in its object frame
             key = ("scene", i)
             templates[key] = baked_template(rec.mesh(p.params, seg))
-            s[i], t[i] = BAKED_S, ZERO_T
+            s[i] = BAKED_S
         else:
             key = ("kind", p.kind, seg)
             if key not in templates:
                 templates[key] = rec.template(seg)
             s[i], t[i] = coef
         keys.append(key)
-    T = np.array([p.T_world_obj for p in prims], np.float64).reshape(-1, 4, 4)
+        T[i] = p.T_world_obj
+    T[n:] = box.T_world_box
+    T[n:, :3, :3] *= e
+    s[n:] = BAKED_S
+    t[n:] = wall_coefficients(e, _positive("texture_scale", box.texture_scale))
     rows = _object_rows(T, s, t)
-    dist = np.linalg.norm(T[:, :3, 3] - mid, axis=1) if len(prims) else np.zeros(0)
+    dist = np.linalg.norm(T[:n, :3, 3] - mid, axis=1)
     draws = [Draw(keys[i], str(prims[i].texture), 0, templates[keys[i]].num_faces, rows[i],
                   (prims[i].material.attributes() if prims[i].material is not None
                    else _TEXTURED), i + 1)
              for i in np.argsort(dist, kind="stable").tolist()]
-    T_box = np.array(box.T_world_box, np.float64)
-    T_box[:3, :3] = T_box[:3, :3] * e  # the unit box scaled to the extents, then placed
-    wall_rows = _object_rows(np.repeat(T_box[None], 6, 0), np.tile(BAKED_S, (6, 1)),
-                             wall_coefficients(e, _positive("texture_scale", box.texture_scale)))
-    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, wall_rows[k], WALL_ATTRIBUTES, 0)
+    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, rows[n + k], WALL_ATTRIBUTES, 0)
                        for k, tex in enumerate(box.textures))
     lights = getattr(scene, "lights", ())
     reflects = any(p.material is not None and p.material.reflection for p in prims)

@@ -89,9 +89,10 @@ def sample_materials(rng: np.random.Generator, cfg: MaterialConfig, n: int
         return tuple(Material(MATTE) for _ in range(n))
     u = rng.uniform(size=(n, DRAWS_PER_PRIMITIVE))
     edges = np.cumsum(cfg.kind_shares)
+    # every kind at once (a scalar searchsorted per primitive cost as much as the rest)
+    codes = np.minimum(np.searchsorted(edges, u[:, 0], side="right"), len(MATERIAL_KINDS) - 1)
     out = []
-    for row in u.tolist():
-        k = min(int(np.searchsorted(edges, row[0], side="right")), len(MATERIAL_KINDS) - 1)
+    for k, row in zip(codes.tolist(), u.tolist(), strict=True):
         kind = MATERIAL_KINDS[k]
         hue = row[2]
         if kind == "textured":
