@@ -9,7 +9,9 @@ Run on demand (not a test), pinned to one core, e.g.::
 ``LP_NUM_THREADS`` (llvmpipe worker threads) must be set before the process starts; 0 renders
 in the calling thread. fps are frames per second of PROCESS CPU time (all threads), which is
 the per-core cost and is robust to other processes sharing the machine; wall-clock fps are
-printed beside them. Each measurement is the best of ``--repeat`` runs.
+printed beside them. Each measurement is the best of ``--repeat`` runs; the e2e / render
+column gives the ratio of the best times and, in brackets, the median over repeats of each
+repeat's own ratio (its two runs back to back: steadier on a shared machine).
 
 (a) render-only: the same scenes' meshes built beforehand, every frame rendered.
 (b) end-to-end: ``stillbox_gen.pipeline.generate_shard`` with the real renderer and texture
@@ -52,13 +54,15 @@ def _timed(fn) -> tuple[float, float]:
     return time.process_time() - c0, time.perf_counter() - w0
 
 
-def _best_interleaved(fns: dict, repeat: int) -> dict[str, tuple[float, float]]:
-    """Best (CPU, wall) of ``repeat`` runs of each fn, the fns taking turns in every repeat."""
+def _best_interleaved(fns: dict, repeat: int) -> tuple[dict[str, tuple[float, float]], dict]:
+    """Best (CPU, wall) of ``repeat`` runs of each fn, the fns taking turns in every repeat;
+    and every run's CPU seconds per fn (``{name: [s, ...]}``, in repeat order)."""
     runs: dict[str, list] = {k: [] for k in fns}
     for _ in range(repeat):
         for k, fn in fns.items():
             runs[k].append(_timed(fn))
-    return {k: (min(r[0] for r in v), min(r[1] for r in v)) for k, v in runs.items()}
+    best = {k: (min(r[0] for r in v), min(r[1] for r in v)) for k, v in runs.items()}
+    return best, {k: [r[0] for r in v] for k, v in runs.items()}
 
 
 def main(argv=None) -> None:
@@ -66,7 +70,7 @@ def main(argv=None) -> None:
     ap.add_argument("--resolutions", type=int, nargs="+", default=[64, 128, 256, 512])
     ap.add_argument("--scenes", type=int, default=6)
     ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--shading", default=preset_config("stillbox").render.shading,
                     choices=["flat", "lit"])
     ap.add_argument("--jpeg-encoder", nargs="+", default=["simplejpeg"], choices=JPEG_ENCODERS)
@@ -91,14 +95,16 @@ def main(argv=None) -> None:
     print(f"\nstillbox preset scenes, shading={args.shading}  LP_NUM_THREADS={lp}  "
           f"scenes={args.scenes} x {args.frames} frames  "
           f"(fps per CPU-second; wall)\n")
-    head = " | ".join(f"end-to-end fps ({e}) | e2e / render ({e})" for e in args.jpeg_encoder)
+    head = " | ".join(f"end-to-end fps ({e}) | e2e / render ({e}; median of repeats)"
+                      for e in args.jpeg_encoder)
     extra = " | stock pyrender fps | render-only / stock" if args.stock_pyrender else ""
     print(f"| px | materials | prims | tris | render-only fps | {head}{extra} |")
     print("|---:|---|---:|---:|---:|" + "---:|---:|" * (len(args.jpeg_encoder) + bool(extra)))
     stocks = {r[0]: r[-1] for r in rows if r[-1] is not None}
     for res, mode, prims, tris, fr, wr, e2e, _ in rows:
         stock = stocks.get(res)
-        cells = " | ".join(f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f}" for fe, we, ratio in e2e)
+        cells = " | ".join(f"{fe:.0f} (wall {we:.0f}) | {ratio:.2f} ({med:.2f})"
+                           for fe, we, ratio, med in e2e)
         if stock is not None:
             cells += (f" | {stock['fps_cpu']:.0f} (wall {stock['fps_wall']:.0f}) | "
                       f"{fr / stock['fps_cpu']:.1f}x")
@@ -141,11 +147,14 @@ def _measure(args, res, mode, bank, pipeline) -> tuple:
     fns = {"render": render_only}
     for enc, c in cfgs.items():
         fns[enc] = lambda c=c: end_to_end(c)
-    best = _best_interleaved(fns, args.repeat)
+    best, runs = _best_interleaved(fns, args.repeat)
     renderer.close()
     cpu_r, wall_r = best["render"]
+    # Ratio of the best times, and the median of each repeat's own ratio (its render-only and
+    # end-to-end runs back to back): on a shared machine the second drifts less.
     return (res, mode, prims, tris, n_frames / cpu_r, n_frames / wall_r,
-            [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0]) for e in cfgs],
+            [(n_frames / best[e][0], n_frames / best[e][1], cpu_r / best[e][0],
+              float(np.median(np.array(runs["render"]) / np.array(runs[e])))) for e in cfgs],
             None)
 
 

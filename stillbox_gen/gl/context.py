@@ -27,7 +27,8 @@ machines are (docs/rendering.md, "What is done differently from stock pyrender")
   attribute; pyrender's cache is never used.
 - numpy 2 removed ``np.infty`` (pyrender uses it in ``Mesh.bounds``): shimmed, for the
   pyrender fallback and for callers (doctor, tests) that import pyrender after this module.
-- Per-frame Python overhead: one VAO + one draw per texture id, uniform locations looked up
+- Per-frame Python overhead: one VAO + one draw per texture id (material scenes: one draw per
+  primitive of a cached template, :mod:`.instanced`), uniform locations looked up
   once, rows flipped in the projection (no numpy flip copy), readback straight into the output
   arrays with the raw ``glReadPixels``.
 """

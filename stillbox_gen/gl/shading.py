@@ -1,9 +1,10 @@
 """The shaders of :mod:`stillbox_gen.gl.context` (matte and material) and the per-scene cube map.
 
-Used for scenes that come with materials (``stillbox_gen.world.materials.ShadedMeshes``;
-``materials.mode = "original"``): each run of faces of one material is a draw with its
-material as a uniform (per-vertex attributes cost more vertex work on llvmpipe); matte scenes
-keep the context's Lambertian program and format 3's bytes. Per fragment, in the world frame
+Used for scenes that come with materials (``stillbox_gen.world.instances.SceneDraws``;
+``materials.mode = "original"``): each primitive (and each wall) is a draw of its kind's
+cached mesh template (:mod:`stillbox_gen.world.mesh_templates`), placed, shaped and given its
+material by per-draw uniforms (per-vertex attributes cost more vertex work on llvmpipe);
+matte scenes keep the context's Lambertian program and format 3's bytes. Per fragment, in the world frame
 (n: interpolated unit normal, v: towards the eye, l_i / w_i: the world-fixed lights, shares):
 
     diffuse  = (1 - metal) albedo (ambient + (1 - ambient) sum_i w_i max(0, n.l_i))
@@ -18,10 +19,11 @@ sRGB. ``albedo`` = base colour x texture (or the base colour alone),
 ``F0`` = f0 (dielectric) or the albedo (metal). The diffuse term is ``albedo x irradiance``
 (not ``albedo / pi``), so the specular BRDF carries the matching factor pi. ``env`` is a cube
 map rendered once per scene from ``env_origin`` with the same shader minus the reflection, of
-the box's walls (``ShadedMeshes.environment``; with ``materials.environment_objects`` of the
+the box's walls (``SceneDraws.environment``; with ``materials.environment_objects`` of the
 objects too, lit, but not of each other's reflections),
 mipmapped; rough surfaces read a blurrier level (``log2(size) sqrt(alpha)``). The depth output
-is the matte program's: the same planar z-depth, so depth stays exact whatever the material.
+is the matte program's expression, the planar z-depth of the world position (which the vertex
+stage computes in float32 from the template: the matte program's depth to float32 rounding).
 """
 
 from __future__ import annotations
