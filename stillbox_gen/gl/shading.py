@@ -4,8 +4,9 @@ Used for scenes that come with materials (``stillbox_gen.world.instances.SceneDr
 ``materials.mode = "original"``): each primitive (and each wall) is a draw of its kind's
 cached mesh template (:mod:`stillbox_gen.world.mesh_templates`), placed, shaped and given its
 material by per-draw uniforms (per-vertex attributes cost more vertex work on llvmpipe);
-matte scenes keep the context's Lambertian program and format 3's bytes. Per fragment, in the world frame
-(n: interpolated unit normal, v: towards the eye, l_i / w_i: the world-fixed lights, shares):
+matte scenes keep the context's Lambertian program and format 3's bytes. Per fragment, in the
+world frame (n: interpolated unit normal, v: towards the eye, l_i / w_i: the world-fixed
+lights, shares):
 
     diffuse  = (1 - metal) albedo (ambient + (1 - ambient) sum_i w_i max(0, n.l_i))
     specular = (1 - ambient) sum_i w_i pi D G F / (4 (n.v)(n.l_i)) (n.l_i)   GGX, Smith-Schlick G,
