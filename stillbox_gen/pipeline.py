@@ -22,7 +22,7 @@ from .core.splits import SPLITS, SceneSplits
 from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
-from .world.materials import sample_materials, shaded_meshes, with_materials
+from .world.materials import sample_materials, with_materials
 from .world.scene import Scene, sample_scene
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
@@ -84,20 +84,21 @@ def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> Sc
 
 def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, renderer,
                   resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
-    """Draw scene ``scene_index``, build its meshes once and render every frame at each of
-    ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that order)."""
-    from .world.meshes import scene_meshes
-
+    """Draw scene ``scene_index``, build what the renderer draws once and render every frame
+    at each of ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that
+    order): matte scenes as merged world-frame meshes (format 3's frames), scenes with
+    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`)."""
     spec = build_scene(cfg, scene_index, bank)
-    meshes = scene_meshes(spec.scene)  # the same dict for every frame: renderers cache on it
+    meshes = scene_geometry(cfg, spec)  # the same object for every frame: renderers cache on it
     outputs = cfg.output.outputs
     labels = None  # the id/normal pass's mesh, built once per scene like the meshes
     if "normals" in outputs or "instances" in outputs:
-        from .world.instances import instance_mesh
+        from .world.label_mesh import instance_mesh
+        from .world.meshes import scene_meshes
 
-        labels = instance_mesh(spec.scene, meshes)
-    if cfg.materials.mode != "matte":  # the cube map is seen from the middle of the path
-        meshes = shaded_meshes(spec.scene, meshes, cfg.materials, 0.5 * spec.motion.path_end())
+        # the merged world-frame meshes (the label pass's own layout), in both modes
+        labels = instance_mesh(spec.scene, meshes if isinstance(meshes, dict)
+                               else scene_meshes(spec.scene))
     poses = spec.motion.poses()
     for r in resolutions:
         K = intrinsics_from_fov(r, r, cfg.render.hfov_deg)
@@ -109,7 +110,7 @@ def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, ren
 def extra_outputs(outputs, renderer, labels, depth, poses, K, size: int) -> dict:
     """:class:`SceneFrames` ``extras`` of one scene at one size: flow from the rendered
     ``depth`` and the poses on the CPU (:mod:`world.flow`), normals and ids from the
-    renderer's id/normal pass of ``labels`` (``world.instances.InstanceMesh``)."""
+    renderer's id/normal pass of ``labels`` (``world.label_mesh.InstanceMesh``)."""
     out = {}
     if "flow" in outputs:
         from .world.flow import sequence_flow
@@ -119,6 +120,18 @@ def extra_outputs(outputs, renderer, labels, depth, poses, K, size: int) -> dict
         normals, ids = renderer.render_labels(labels, poses, K, size, size)
         out.update({"normals": normals, "instances": ids})
     return {k: out[k] for k in outputs}
+
+
+def scene_geometry(cfg: GeneratorConfig, spec: SceneSpec):
+    """What a renderer draws for ``spec``: ``texture id -> MeshData`` in matte mode, else a
+    ``world.instances.SceneDraws`` whose cube map is seen from the middle of the path."""
+    if cfg.materials.mode == "matte":
+        from .world.meshes import scene_meshes
+
+        return scene_meshes(spec.scene)
+    from .world.instances import scene_draws
+
+    return scene_draws(spec.scene, cfg.materials, 0.5 * spec.motion.path_end())
 
 
 # ----------------------------------------------------------------------------- planning

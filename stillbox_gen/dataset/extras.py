@@ -11,7 +11,7 @@ ignore extra keys):
   the OpenCV camera frame, towards the camera (0 where nothing is hit); ``length`` names;
 - ``instances``: ``Instances_<scene>_<frame>.png``, 16-bit greyscale PNG, ``(H, W) uint16``:
   0 = walls, ``i + 1`` = the scene description's primitive ``i``, 65535 = nothing hit
-  (``world.instances``); ``length`` names.
+  (``world.label_mesh``); ``length`` names.
 
 stdlib + numpy (+ Pillow for the PNG, imported where used), like :mod:`index`; the files are
 decoded by :func:`stillbox_gen.dataset.decode.load_extra`.

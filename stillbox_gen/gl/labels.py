@@ -1,6 +1,6 @@
 """The id/normal pass of :mod:`stillbox_gen.gl.context`: instance ids and camera-frame normals.
 
-A second draw of the scene's geometry (``world.instances.InstanceMesh``: one buffer, one draw)
+A second draw of the scene's geometry (``world.label_mesh.InstanceMesh``: one buffer, one draw)
 into its own single-sample framebuffer, with a program that only writes labels, so the
 RGB/depth pass (its shaders, buffers and bytes) is untouched, and a run without the extra
 outputs never compiles it. The triangles, the view-projection matrix and the depth test are

@@ -358,7 +358,7 @@ class GLRenderer:
         return rgb, depth
 
     def render_labels(self, mesh, poses, K, width, height):
-        """Instance ids and normals of ``mesh`` (``world.instances.InstanceMesh`` of the scene
+        """Instance ids and normals of ``mesh`` (``world.label_mesh.InstanceMesh`` of the scene
         whose meshes :meth:`render_sequence` draws) from ``poses (N, 4, 4) float64``
         T_world_cam -> ``normals (N, H, W, 3) float32`` unit, OpenCV camera frame, towards the
         camera (0 = nothing hit), ``ids (N, H, W) uint16`` (``instances.NO_HIT`` = nothing).

@@ -18,7 +18,7 @@ from ..core.safepath import is_inside
 from ..dataset import extras
 from ..dataset.decode import DatasetError, load_depth, load_extra
 from ..world.flow import forward_flow
-from ..world.instances import NO_HIT
+from ..world.label_mesh import NO_HIT
 
 FLOW_TOLERANCE = 1e-3  # px: float32 rounding of a recomputation is far below it
 

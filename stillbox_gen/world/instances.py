@@ -1,11 +1,16 @@
-"""Instance ids of a scene's surfaces and the one mesh the renderer's id/normal pass draws.
+"""A scene with materials as the renderer's material program draws it (pure numpy).
 
-Ids (docs/format.md, "Extra outputs"): 0 = the six walls, ``i + 1`` = ``scene.primitives[i]``
-(the order of the scene description in ``metadata.json``), :data:`NO_HIT` where a pixel sees
-nothing (never inside the closed box). Pure numpy, built from the same
-``texture id -> MeshData`` dict the RGB/depth pass draws (:func:`meshes.scene_meshes`: groups
-by texture id in first-use order, walls -x .. +z then primitives, members in order), so the
-two passes rasterise the same triangles.
+Instead of meshes transformed to the world and merged per texture on the CPU (what
+:func:`meshes.scene_meshes` does for matte scenes), each primitive is one :class:`Draw` of
+its kind's cached template (:mod:`stillbox_gen.world.mesh_templates`, uploaded once per GL
+context) with its object-to-world transform, shape coefficients and material as per-draw
+data; the vertex stage puts the vertex in the world. What is built per scene is a few numbers
+per primitive (vectorised over the scene) and one small mesh: the six walls (and any
+primitive without a template, carried as-is).
+
+Draw order: primitives by distance of their centre from ``env_origin`` (nearest first, so the
+depth test rejects hidden fragments before they are shaded; the pixels do not depend on it up
+to exact depth ties), walls last. Object ids: 0 for the walls, ``i + 1`` for primitive ``i``.
 """
 
 from __future__ import annotations
@@ -14,58 +19,117 @@ from dataclasses import dataclass
 
 import numpy as np
 
-WALLS = 0
-NO_HIT = 65535  # uint16: at most 65534 primitives (config caps a scene at 10 000)
-_VERTICES: dict[tuple, int] = {}  # (kind, segments) -> vertex count: the size does not matter
+from .materials import WALL_ATTRIBUTES, Material, SceneShading
+from .mesh_primitives import _positive, _segments
+from .mesh_templates import BAKED_S, baked_template, wall_coefficients, walls_template
+from .primitives import KINDS
+
+WALLS = ("walls",)  # template key of the box's walls (the unit box, shared by every scene)
+_TEXTURED = Material("textured").attributes()
+_WALL_ORDER = float("inf")
 
 
 @dataclass(frozen=True, eq=False)
-class InstanceMesh:
-    """positions ``(V, 3) float32`` world metres; normals ``(V, 3) float32`` world frame, unit
-    (outward for primitives, into the box for walls); ids ``(V,) float32`` instance id of each
-    vertex (integers, exact in float32; a vertex belongs to one surface); faces ``(F, 3)
-    uint32``, counter-clockwise seen from the front as in ``MeshData``."""
+class Draw:
+    """One draw call. template: key into :attr:`SceneDraws.templates` (``("kind", name,
+    segments)``: shared by every scene; ``("scene", ...)``: this scene's own); texture: id;
+    first / count: the template's faces drawn; object ``(8, 4) float32``: rows 0-2 the
+    ``T_world_obj`` rows (3x4), rows 3-5 ``inv(A)^T`` of its 3x3 part (normals; x, y, z, 0),
+    row 6 ``s``, row 7 ``t`` (template coefficients); material ``(8,) float32``
+    (:data:`materials.ATTRIBUTES`); object_id: 0 walls, ``i + 1`` primitive i."""
 
-    positions: np.ndarray
-    normals: np.ndarray
-    ids: np.ndarray
-    faces: np.ndarray
-
-
-def _vertex_count(p) -> int:
-    key = (p.kind, tuple(p.segments))
-    if key not in _VERTICES:
-        from .primitives import primitive_mesh
-
-        _VERTICES[key] = primitive_mesh(p.kind, p.params, p.segments).num_vertices
-    return _VERTICES[key]
+    template: tuple
+    texture: str
+    first: int
+    count: int
+    object: np.ndarray
+    material: np.ndarray
+    object_id: int
 
 
-def instance_mesh(scene, meshes: dict) -> InstanceMesh:
-    """The scene's meshes (``scene_meshes(scene)``, or a dict built the same way) merged into
-    one :class:`InstanceMesh` with each vertex's instance id. ValueError if ``meshes`` does not
-    follow ``scene_meshes``' vertex order."""
-    keys = [str(t) for t in scene.box.textures] + [str(p.texture) for p in scene.primitives]
-    ids = [WALLS] * 6 + list(range(1, len(scene.primitives) + 1))
-    counts = [4] * 6 + [_vertex_count(p) for p in scene.primitives]
-    groups: dict[str, list[int]] = {}
-    for i, key in enumerate(keys):
-        groups.setdefault(key, []).append(i)
-    if list(groups) != list(meshes):
-        raise ValueError(f"meshes keys {list(meshes)} are not the scene's {list(groups)}")
-    pos, nrm, vid, faces, v0 = [], [], [], [], 0
-    for key, members in groups.items():
-        m = meshes[key]
-        n = sum(counts[i] for i in members)
-        if n != m.num_vertices:
-            raise ValueError(f"texture group {key!r}: {m.num_vertices} vertices, the scene's "
-                             f"members have {n}")
-        pos.append(m.positions)
-        nrm.append(m.normals)
-        vid.append(np.repeat(np.array([ids[i] for i in members], np.float32),
-                             [counts[i] for i in members]))
-        faces.append(np.asarray(m.faces, np.uint32) + np.uint32(v0))
-        v0 += n
-    return InstanceMesh(np.concatenate(pos).astype(np.float32, copy=False),
-                        np.concatenate(nrm).astype(np.float32, copy=False),
-                        np.concatenate(vid), np.concatenate(faces))
+@dataclass(frozen=True, eq=False)
+class SceneDraws:
+    """draws: in draw order; templates: key -> :class:`MeshTemplate` for every key the draws
+    use; shading: the scene's uniforms; environment: the draws the cube map shows (the walls),
+    or None = :attr:`draws`. Pass the SAME object for every frame: renderers cache on it."""
+
+    draws: tuple[Draw, ...]
+    templates: dict
+    shading: SceneShading
+    environment: tuple[Draw, ...] | None = None
+
+    def textures(self) -> list[str]:
+        """Texture ids in first-use order."""
+        return list(dict.fromkeys(d.texture for d in self.draws))
+
+
+def _object_rows(T: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``(N, 4, 4)`` T_world_obj, ``(N, 4)`` s, t -> ``(N, 8, 4) float32`` (see :class:`Draw`)."""
+    A = T[:, :3, :3]
+    det = np.linalg.det(A)
+    if not np.all(det > 0):
+        raise ValueError(f"transforms must have det > 0 (no mirroring), got det={det.min()}")
+    out = np.zeros((len(T), 8, 4))
+    out[:, :3] = T[:, :3]
+    out[:, 3:6, :3] = np.linalg.inv(A).transpose(0, 2, 1)  # n' = inv(A)^T n
+    out[:, 6], out[:, 7] = s, t
+    return out.astype(np.float32)
+
+
+def scene_draws(scene, cfg, env_origin) -> SceneDraws:
+    """The draws of ``scene`` (walls + ``scene.primitives`` with their ``.material``; None =
+    textured) under material config ``cfg`` (``core.material_config.MaterialConfig``: ambient,
+    exposure, environment size, environment_objects); ``env_origin`` ``(3,)``: the world
+    point (m) the cube map is seen from."""
+    box = scene.box
+    mid = np.asarray(env_origin, np.float64).reshape(3)
+    if len(box.textures) != 6:
+        raise ValueError(f"a box needs 6 wall textures, got {box.textures!r}")
+    e = np.array([_positive("box extent", x) for x in box.extents], np.float64)
+    templates: dict = {WALLS: walls_template()}
+    prims = scene.primitives
+    n = len(prims)
+    # One transform per primitive, then the six walls' (the unit box scaled, then placed).
+    T = np.empty((n + 6, 4, 4))
+    s, t = np.zeros((n + 6, 4)), np.zeros((n + 6, 4))
+    keys, segs = [], {}
+    for i, p in enumerate(prims):
+        rec = KINDS[p.kind]
+        seg = segs.get((p.kind, p.segments))
+        if seg is None:
+            seg = segs[p.kind, p.segments] = (
+                _segments(p.kind, p.segments, rec.n_segments) if rec.n_segments else ())
+        coef = rec.coefficients(p.params, seg) if rec.template is not None else None
+        if coef is None:  # no template fits: this primitive's own mesh, in its object frame
+            key = ("scene", i)
+            templates[key] = baked_template(rec.mesh(p.params, seg))
+            s[i] = BAKED_S
+        else:
+            key = ("kind", p.kind, seg)
+            if key not in templates:
+                templates[key] = rec.template(seg)
+            s[i], t[i] = coef
+        keys.append(key)
+        T[i] = p.T_world_obj
+    T[n:] = box.T_world_box
+    T[n:, :3, :3] *= e
+    s[n:] = BAKED_S
+    t[n:] = wall_coefficients(e, _positive("texture_scale", box.texture_scale))
+    rows = _object_rows(T, s, t)
+    dist = np.linalg.norm(T[:n, :3, 3] - mid, axis=1)
+    draws = [Draw(keys[i], str(prims[i].texture), 0, templates[keys[i]].num_faces, rows[i],
+                  (prims[i].material.attributes() if prims[i].material is not None
+                   else _TEXTURED), i + 1)
+             for i in np.argsort(dist, kind="stable").tolist()]
+    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, rows[n + k], WALL_ATTRIBUTES, 0)
+                       for k, tex in enumerate(box.textures))
+    lights = getattr(scene, "lights", ())
+    reflects = any(p.material is not None and p.material.reflection for p in prims)
+    shading = SceneShading(
+        np.array([lt.direction for lt in lights], np.float32).reshape(-1, 3),
+        np.array([lt.intensity for lt in lights], np.float32),
+        float(cfg.ambient), float(cfg.exposure), mid,
+        int(cfg.environment_size) if reflects else 0)
+    return SceneDraws(tuple(draws) + wall_draws, templates, shading,
+                      None if cfg.environment_objects else wall_draws)
+

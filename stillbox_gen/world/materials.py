@@ -18,6 +18,7 @@ map, 0 = not).
 from __future__ import annotations
 
 import colorsys
+import copy
 import dataclasses
 from dataclasses import dataclass
 from typing import Any
@@ -88,9 +89,10 @@ def sample_materials(rng: np.random.Generator, cfg: MaterialConfig, n: int
         return tuple(Material(MATTE) for _ in range(n))
     u = rng.uniform(size=(n, DRAWS_PER_PRIMITIVE))
     edges = np.cumsum(cfg.kind_shares)
+    # every kind at once (a scalar searchsorted per primitive cost as much as the rest)
+    codes = np.minimum(np.searchsorted(edges, u[:, 0], side="right"), len(MATERIAL_KINDS) - 1)
     out = []
-    for row in u.tolist():
-        k = min(int(np.searchsorted(edges, row[0], side="right")), len(MATERIAL_KINDS) - 1)
+    for k, row in zip(codes.tolist(), u.tolist(), strict=True):
         kind = MATERIAL_KINDS[k]
         hue = row[2]
         if kind == "textured":
@@ -120,9 +122,19 @@ def with_materials(scene, materials: tuple[Material, ...]):
     """``scene`` with primitive i given ``materials[i]`` (a new Scene; the rest shared)."""
     if len(materials) != len(scene.primitives):
         raise MaterialError(f"{len(materials)} materials for {len(scene.primitives)} primitives")
-    prims = tuple(dataclasses.replace(p, material=m)
-                  for p, m in zip(scene.primitives, materials, strict=True))
-    return dataclasses.replace(scene, primitives=prims)
+    return dataclasses.replace(scene, primitives=tuple(
+        _with_material(p, m) for p, m in zip(scene.primitives, materials, strict=True)))
+
+
+def _with_material(p, m: Material):
+    """``dataclasses.replace(p, material=m)`` without re-running the primitive's validation
+    (its fields are already checked and frozen; a material is not validated there): a
+    shallow copy with its own params dict, the read-only transform shared."""
+    q = copy.copy(p)
+    object.__setattr__(q, "params", {k: (list(v) if isinstance(v, list) else v)
+                                     for k, v in p.params.items()})
+    object.__setattr__(q, "material", m)
+    return q
 
 
 # ----------------------------------------------------------------------------- render side
@@ -141,85 +153,3 @@ class SceneShading:
     exposure: float
     env_origin: np.ndarray
     env_size: int
-
-
-class ShadedMeshes(dict):
-    """The ``texture id -> MeshData`` of :func:`meshes.scene_meshes` (the same objects) plus
-    what selects and feeds the material shader in the renderer:
-
-    - ``.shading``: the scene's :class:`SceneShading`;
-    - ``.ranges``: ``texture id -> [(first face, face count, (8,) float32 material, draw
-      order)]``, the runs of faces of one material in that mesh (one per primitive, walls
-      merged), each drawn with its material as a uniform, in ascending draw order (objects
-      by distance from ``env_origin``, walls last);
-    - ``.environment``: ``[(texture id, MeshData)]`` the cube map is rendered from (the six
-      walls, each of the walls' material), or None = the scene itself.
-
-    A renderer that ignores them draws the same geometry (the fake and stock pyrender do)."""
-
-    shading: SceneShading
-    ranges: dict
-    environment: list | None = None
-
-
-_WALL_ORDER = float("inf")
-_COUNTS: dict[tuple, int] = {}  # (kind, segments) -> faces: the size does not matter
-
-
-def _face_count(p) -> int:
-    key = (p.kind, tuple(p.segments))
-    if key not in _COUNTS:
-        from .primitives import primitive_mesh
-
-        _COUNTS[key] = primitive_mesh(p.kind, p.params, p.segments).num_faces
-    return _COUNTS[key]
-
-
-def shaded_meshes(scene, meshes: dict, cfg: MaterialConfig, env_origin) -> ShadedMeshes:
-    """:func:`meshes.scene_meshes` output ``meshes`` with the material runs of each mesh (face
-    order of scene_meshes: groups by texture id in first-use order, walls -x .. +z then
-    primitives, members in order) and the scene's :class:`SceneShading`; ``env_origin``:
-    ``(3,)`` world point (m) the cube map is seen from."""
-    box = scene.box
-    keys = [str(t) for t in box.textures] + [str(p.texture) for p in scene.primitives]
-    rows = [WALL_ATTRIBUTES] * 6 + [
-        (p.material or Material("textured")).attributes() for p in scene.primitives]
-    faces = [2] * 6 + [_face_count(p) for p in scene.primitives]
-    # Draw order: objects nearest the path's middle first, walls last, so that the depth test
-    # rejects hidden fragments before they are shaded (the pixels do not depend on it).
-    mid = np.asarray(env_origin, np.float64).reshape(3)
-    order = [float(np.linalg.norm(p.T_world_obj[:3, 3] - mid)) for p in scene.primitives]
-    groups: dict[str, list[int]] = {}
-    for i, key in enumerate(keys):
-        groups.setdefault(key, []).append(i)
-    out = ShadedMeshes(meshes)
-    out.ranges = {}
-    for key, members in groups.items():
-        runs: list[tuple[int, int, np.ndarray, float]] = []
-        f0 = 0
-        for i in members:
-            if runs and i < 6 and runs[-1][3] == _WALL_ORDER:  # walls sharing a photo
-                runs[-1] = (runs[-1][0], runs[-1][1] + faces[i], runs[-1][2], _WALL_ORDER)
-            else:
-                runs.append((f0, faces[i], rows[i], _WALL_ORDER if i < 6 else order[i - 6]))
-            f0 += faces[i]
-        if f0 != meshes[key].num_faces:
-            raise MaterialError(f"texture group {key!r}: {f0} faces in the material runs, "
-                                f"{meshes[key].num_faces} in the mesh")
-        out.ranges[key] = runs
-    lights = getattr(scene, "lights", ())
-    if not cfg.environment_objects:
-        from .lighting import direct_light
-        from .meshes import box_meshes
-
-        out.environment = [
-            (key, dataclasses.replace(m, light=direct_light(m.normals, lights)))
-            for key, m in box_meshes(box.extents, box.T_world_box, box.textures,
-                                     box.texture_scale)]
-    reflects = any(p.material is not None and p.material.reflection for p in scene.primitives)
-    out.shading = SceneShading(
-        np.array([lt.direction for lt in lights], np.float32).reshape(-1, 3),
-        np.array([lt.intensity for lt in lights], np.float32),
-        float(cfg.ambient), float(cfg.exposure), np.asarray(env_origin, np.float64).reshape(3),
-        int(cfg.environment_size) if reflects else 0)
-    return out
