@@ -181,6 +181,22 @@ class GLContext:
         gl.glReadPixels(0, 0, width, height, A.GL_RED, A.GL_FLOAT, depth.ctypes.data)
         return rgb, depth
 
+    def render_labels(self, mesh, T_cam_world, clip_from_cam, width, height, normals, ids):
+        """The id/normal pass (:mod:`.labels`) of ``mesh`` (a ``world.label_mesh.InstanceMesh``)
+        from the same camera as :meth:`render`, into ``normals (H, W, 3) float32`` and ``ids
+        (H, W) uint16``; the RGB/depth pass's program and framebuffer are rebound after."""
+        from ..world.label_mesh import NO_HIT
+
+        self._make_current()
+        if self._labels is None:
+            self._labels = LabelPass(gl, NO_HIT)
+        PV = (_FLIP_ROWS @ clip_from_cam @ T_cam_world).astype(np.float32)
+        self._labels.render(gl, mesh, PV, T_cam_world[:3, :3], width, height, normals, ids)
+        gl.glBindVertexArray(0)
+        gl.glUseProgram(self._material.program if self._shaded else self._program)
+        self._fbo_bound = None  # the next render() rebinds its own framebuffer
+        self._check("label pass")
+
     def _draw(self, T_cam_world, clip_from_cam, items=None):
         """Clear the bound framebuffer and draw the current scene from ``T_cam_world``
         (material scenes: draw list ``items``, default the scene's)."""

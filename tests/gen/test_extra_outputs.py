@@ -115,7 +115,7 @@ def test_normals_and_ids_match_the_ray_caster():
     from stillbox_gen.core.config import SceneConfig, TrajectoryConfig
     from stillbox_gen.gl.fake import pattern_textures
     from stillbox_gen.gl.renderer import GLRenderer
-    from stillbox_gen.world.instances import instance_mesh
+    from stillbox_gen.world.label_mesh import instance_mesh
     from stillbox_gen.world.meshes import scene_meshes
     from stillbox_gen.world.scene import sample_scene
     from stillbox_gen.world.seeding import scene_rngs
@@ -224,6 +224,16 @@ def test_option_off_writes_format_4_and_nothing_extra(tmp_path):
     assert seq.outputs == ()
     with pytest.raises(DatasetError, match="generate with --outputs normals"):
         seq.load_extra("normals", 0)
+
+
+def test_the_frames_do_not_change_with_the_outputs(tmp_path, extras_ds):
+    """The id/normal pass runs between the frames' renders on the same GL context: the RGB
+    and depth files are byte-identical with and without it."""
+    off = tree_digest(generate(tmp_path / "off", *SMALL, "--workers", "1"))
+    on = tree_digest(extras_ds)
+    frames = [k for k in off if Path(k).name.startswith(("RGB_", "Depth_"))]
+    assert len(frames) == 6 * 3 * 2
+    assert {k: on[k] for k in frames} == {k: off[k] for k in frames}
 
 
 @pytest.mark.parametrize("value", ["flow,nrm", "flow,flow"])
