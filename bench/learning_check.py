@@ -27,6 +27,7 @@ Writes ``OUT/learning_check.json`` and prints one summary line. Re-running reuse
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import subprocess
 import sys
@@ -138,13 +139,18 @@ def main() -> int:
     last = evaluate(run / "last.pt", root, split="test")
     base = constant_baseline(root, "test", cfg.data)
     ratio = res["pose_scale"]["abs_rel"] / base["abs_rel"]
+    curve = val_curve(run / "metrics.csv", "val/abs_rel")
     report = {
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
         "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
         "steps_done": int(load_checkpoint(run / "last.pt", map_location="cpu")["step"]),
         "loss": a.loss, "batch_norm": not a.no_batch_norm,
         "head_init_depth": a.head_init_depth,
-        "batch_size": a.batch_size, "lr": a.lr, "bf16": used["bf16"],
+        "batch_size": a.batch_size, "bf16": used["bf16"],
+        # what trained (a recipe replaces the check's own --lr and schedule)
+        "optim": {k: cfg.optim.__dict__[k] for k in ("optimizer", "lr", "schedule",
+                                                      "warmup_steps", "ema_decay")},
+        "val_abs_rel": curve, "max_val_jump_last_half": max_jump(curve),
         "channels_last": used["channels_last"], "threads": a.threads,
         "generate_s": round(t_gen, 1), "train_s": round(t_train, 1),
         "samples_per_s": round(int(load_checkpoint(run / "last.pt", map_location="cpu")["step"])
@@ -166,8 +172,28 @@ def main() -> int:
           f"MAE {res['pose_scale']['mae']:.2f} m vs {base['mae']:.2f} m; RMSE "
           f"{res['pose_scale']['rmse']:.2f} m vs {base['rmse']:.2f} m; d<1.25 "
           f"{res['pose_scale']['a1']:.3f} vs {base['a1']:.3f}; "
-          f"train {t_train:.0f} s, {report['samples_per_s']} samples/s")
+          f"train {t_train:.0f} s, {report['samples_per_s']} samples/s; largest val Abs Rel "
+          f"jump in the last half {report['max_val_jump_last_half']}")
     return 0 if ratio <= 0.6 else 1
+
+
+def val_curve(metrics_csv: Path, tag: str) -> list[tuple[int, float]]:
+    """``[(step, value), ...]`` of one tag of a run's ``metrics.csv``, in step order."""
+    with open(metrics_csv, newline="") as f:
+        return sorted((int(r["step"]), float(r["value"])) for r in csv.DictReader(f)
+                      if r["tag"] == tag)
+
+
+def max_jump(curve: list[tuple[int, float]]) -> float | None:
+    """The largest relative change between consecutive validations in the last half of the
+    run (``|v[i] / v[i-1] - 1|``; the stability target: at most 0.25); None with < 2 there."""
+    if not curve:
+        return None
+    half = curve[-1][0] / 2
+    tail = [v for s, v in curve if s >= half]
+    if len(tail) < 2:
+        return None
+    return max(abs(b / a - 1) for a, b in zip(tail[:-1], tail[1:], strict=True))
 
 
 if __name__ == "__main__":
