@@ -34,10 +34,11 @@ LAYOUT = json.loads((Path(__file__).parent / "assets" / "checkpoint_layout_v1.js
 # `stabilize` boolean became auto|on|off; false = "off", true = "on"). Nothing else may differ.
 ADDED_SINCE_V1 = {
     "optim": {"depthnet_lr_scale": 1.0, "warmup_posenet": 0,
-              # the speed-run options (docs/speedrun.md): SGD options, weight EMA (off), a time
-              # budget (none), no named recipe
+              # the speed-run options (docs/speedrun.md): SGD options, weight EMA (off), no
+              # named recipe
               "dampening": 0.0, "nesterov": False, "ema_decay": 0.0},
-    "train": {"time_budget_min": 0.0},
+    # a time budget (none); the schedule's own length (0 = max_steps: a v1 run's schedule)
+    "train": {"time_budget_min": 0.0, "schedule_steps": 0},
     "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0}},
     "top": {"recipe": ""},
 }
