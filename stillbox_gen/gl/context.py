@@ -52,7 +52,7 @@ from . import api as A  # noqa: E402
 from .api import GLFunctions  # noqa: E402
 from .instanced import SceneBuffers, draw_items  # noqa: E402
 from .labels import LabelPass  # noqa: E402
-from .objects import compile_program, upload_mesh, upload_texture  # noqa: E402
+from .objects import compile_program, create_framebuffer, upload_mesh, upload_texture  # noqa: E402
 from .platform import ContextError, create_context  # noqa: E402,F401 - re-exported
 from .shading import (  # noqa: E402
     MATTE_FRAGMENT,
@@ -242,23 +242,7 @@ class GLContext:
     def _bind_fbo(self, width: int, height: int):
         key = (width, height)
         if key not in self._fbos:
-            rbs = gl.gen(gl.glGenRenderbuffers, 3)
-            fbo = gl.gen(gl.glGenFramebuffers, 1)[0]
-            gl.glBindFramebuffer(A.GL_FRAMEBUFFER, fbo)
-            for attach, fmt, rb in (
-                (A.GL_COLOR_ATTACHMENT0, A.GL_RGBA8, rbs[0]),
-                (A.GL_COLOR_ATTACHMENT1, A.GL_R32F, rbs[1]),
-                (A.GL_DEPTH_ATTACHMENT, A.GL_DEPTH_COMPONENT24, rbs[2]),
-            ):
-                gl.glBindRenderbuffer(A.GL_RENDERBUFFER, rb)
-                # Single-sample storage: colour and depth of a pixel come from one fragment.
-                gl.glRenderbufferStorage(A.GL_RENDERBUFFER, fmt, width, height)
-                gl.glFramebufferRenderbuffer(A.GL_FRAMEBUFFER, attach, A.GL_RENDERBUFFER, rb)
-            gl.glDrawBuffers(2, (A.GLenum * 2)(A.GL_COLOR_ATTACHMENT0, A.GL_COLOR_ATTACHMENT1))
-            status = gl.glCheckFramebufferStatus(A.GL_FRAMEBUFFER)
-            if status != A.GL_FRAMEBUFFER_COMPLETE:
-                raise RuntimeError(f"framebuffer {width}x{height} incomplete: 0x{status:x}")
-            self._fbos[key] = (fbo, rbs)
+            self._fbos[key] = create_framebuffer(gl, width, height, (A.GL_RGBA8, A.GL_R32F))
             self._fbo_bound = None
         if self._fbo_bound != key:
             gl.glBindFramebuffer(A.GL_FRAMEBUFFER, self._fbos[key][0])

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import api as A
-from .objects import compile_program
+from .objects import compile_program, create_framebuffer
 
 VERTEX = """
 #version 330 core
@@ -114,20 +114,8 @@ class LabelPass:
     def _bind_fbo(self, gl, width: int, height: int) -> None:
         key = (width, height)
         if key not in self.fbos:
-            rbs = gl.gen(gl.glGenRenderbuffers, 3)
-            fbo = gl.gen(gl.glGenFramebuffers, 1)[0]
-            gl.glBindFramebuffer(A.GL_FRAMEBUFFER, fbo)
-            for attach, fmt, rb in ((A.GL_COLOR_ATTACHMENT0, A.GL_RGBA32F, rbs[0]),
-                                    (A.GL_COLOR_ATTACHMENT1, A.GL_R16UI, rbs[1]),
-                                    (A.GL_DEPTH_ATTACHMENT, A.GL_DEPTH_COMPONENT24, rbs[2])):
-                gl.glBindRenderbuffer(A.GL_RENDERBUFFER, rb)
-                gl.glRenderbufferStorage(A.GL_RENDERBUFFER, fmt, width, height)
-                gl.glFramebufferRenderbuffer(A.GL_FRAMEBUFFER, attach, A.GL_RENDERBUFFER, rb)
-            gl.glDrawBuffers(2, (A.GLenum * 2)(A.GL_COLOR_ATTACHMENT0, A.GL_COLOR_ATTACHMENT1))
-            status = gl.glCheckFramebufferStatus(A.GL_FRAMEBUFFER)
-            if status != A.GL_FRAMEBUFFER_COMPLETE:
-                raise RuntimeError(f"label framebuffer {width}x{height} incomplete: 0x{status:x}")
-            self.fbos[key] = (fbo, rbs)
+            self.fbos[key] = create_framebuffer(gl, width, height,
+                                                (A.GL_RGBA32F, A.GL_R16UI), "label framebuffer")
         gl.glBindFramebuffer(A.GL_FRAMEBUFFER, self.fbos[key][0])
         gl.glViewport(0, 0, width, height)
 

@@ -1,4 +1,5 @@
-"""GL objects of :mod:`stillbox_gen.gl.context`: the shader program, textures, mesh buffers.
+"""GL objects of :mod:`stillbox_gen.gl.context`: the shader program, textures, mesh buffers,
+framebuffers.
 
 Every function takes ``gl`` (:class:`.api.GLFunctions`) and works on the current context.
 Textures are uploaded exactly as pyrender's ``Texture._add_to_context`` does (the frames are
@@ -12,6 +13,28 @@ import ctypes
 import numpy as np
 
 from . import api as A
+
+
+def create_framebuffer(gl, width: int, height: int, colour_formats: tuple[int, int],
+                       what: str = "framebuffer") -> tuple[int, list[int]]:
+    """A bound framebuffer of single-sample renderbuffers (colour and depth of a pixel come
+    from one fragment): two colour attachments of ``colour_formats`` (GL internal formats,
+    drawn to as outputs 0 and 1) and a 24-bit depth; ``(fbo, [rb0, rb1, rb_depth])``.
+    RuntimeError naming ``what`` if the driver calls it incomplete."""
+    rbs = gl.gen(gl.glGenRenderbuffers, 3)
+    fbo = gl.gen(gl.glGenFramebuffers, 1)[0]
+    gl.glBindFramebuffer(A.GL_FRAMEBUFFER, fbo)
+    for attach, fmt, rb in ((A.GL_COLOR_ATTACHMENT0, colour_formats[0], rbs[0]),
+                            (A.GL_COLOR_ATTACHMENT1, colour_formats[1], rbs[1]),
+                            (A.GL_DEPTH_ATTACHMENT, A.GL_DEPTH_COMPONENT24, rbs[2])):
+        gl.glBindRenderbuffer(A.GL_RENDERBUFFER, rb)
+        gl.glRenderbufferStorage(A.GL_RENDERBUFFER, fmt, width, height)
+        gl.glFramebufferRenderbuffer(A.GL_FRAMEBUFFER, attach, A.GL_RENDERBUFFER, rb)
+    gl.glDrawBuffers(2, (A.GLenum * 2)(A.GL_COLOR_ATTACHMENT0, A.GL_COLOR_ATTACHMENT1))
+    status = gl.glCheckFramebufferStatus(A.GL_FRAMEBUFFER)
+    if status != A.GL_FRAMEBUFFER_COMPLETE:
+        raise RuntimeError(f"{what} {width}x{height} incomplete: 0x{status:x}")
+    return fbo, rbs
 
 
 def compile_program(gl, vertex: str, fragment: str, validate: bool = True) -> int:
