@@ -140,10 +140,11 @@ def main() -> int:
     base = constant_baseline(root, "test", cfg.data)
     ratio = res["pose_scale"]["abs_rel"] / base["abs_rel"]
     curve = val_curve(run / "metrics.csv", "val/abs_rel")
+    steps_done = int(load_checkpoint(run / "last.pt", map_location="cpu")["step"])
     report = {
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
         "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
-        "steps_done": int(load_checkpoint(run / "last.pt", map_location="cpu")["step"]),
+        "steps_done": steps_done,
         "loss": a.loss, "batch_norm": not a.no_batch_norm,
         "head_init_depth": a.head_init_depth,
         "batch_size": a.batch_size, "bf16": used["bf16"],
@@ -153,8 +154,7 @@ def main() -> int:
         "val_abs_rel": curve, "max_val_jump_last_half": max_jump(curve),
         "channels_last": used["channels_last"], "threads": a.threads,
         "generate_s": round(t_gen, 1), "train_s": round(t_train, 1),
-        "samples_per_s": round(int(load_checkpoint(run / "last.pt", map_location="cpu")["step"])
-                               * a.batch_size / max(t_train, 1e-9), 1),
+        "samples_per_s": round(steps_done * a.batch_size / max(t_train, 1e-9), 1),
         "split": "test", "test_pairs": res["pairs"],
         "best_step": int(load_checkpoint(run / "best.pt", map_location="cpu")["step"]),
         "depthnet_pose_scale": res["pose_scale"], "depthnet_gt_scale": res["gt_scale"],
