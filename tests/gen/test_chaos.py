@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import child_pids
 from test_resume import cli, dataset_digest
 
 from stillbox_gen.executors import MAX_SHARD_ATTEMPTS
@@ -28,19 +29,7 @@ RUNS = int(os.environ.get("STILLBOX_CHAOS_RUNS", "2"))
 
 def pool_workers(driver: int) -> list[int]:
     """Pids of the driver's spawned pool workers (not multiprocessing's resource tracker)."""
-    try:
-        kids = Path(f"/proc/{driver}/task/{driver}/children").read_text().split()
-    except OSError:
-        return []
-    out = []
-    for pid in map(int, kids):
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
-            out.append(pid)
-    return out
+    return child_pids(driver, skip=b"resource_tracker", need=b"spawn_main")
 
 
 def descendants(root: int) -> dict[int, bytes]:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import child_pids
 
 REPO = Path(__file__).resolve().parents[2]
 # 4 shards of 2 scenes, 3 frames, 64 px; the fake renderer keeps each run ~1 s (rendering is
@@ -111,7 +112,7 @@ def test_external_kill9_of_a_pool_run(tmp_path, reference):
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out / "64" / "0000").is_dir():
         time.sleep(0.01)
-    children = _children(proc.pid)
+    children = child_pids(proc.pid)
     proc.send_signal(signal.SIGKILL)
     assert len(children) >= 2, "the driver should have had its worker processes"
     proc.wait(timeout=30)
@@ -170,13 +171,6 @@ def test_config_change_refused_and_resume_keeps_going(tmp_path, reference):
     assert "trajectory.num_frames: 3 then, 4 now" in res.stderr
     assert cli(out, "--workers", "1").returncode == 0
     assert dataset_digest(out) == reference
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        return [int(x) for x in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
-    except OSError:
-        return []
 
 
 def _alive(pid: int) -> bool:

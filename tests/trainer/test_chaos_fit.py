@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from processes import child_pids
 
 from trainer.checkpoint import load_checkpoint
 from trainer.data.restarting import (
@@ -76,18 +77,8 @@ def test_workers_that_keep_dying_fail_in_one_line_and_data_errors_pass_through()
 
 
 def _children(pid: int) -> list[int]:
-    try:
-        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    except OSError:
-        return []
-    out = []
-    for k in map(int, kids):
-        try:
-            if b"resource_tracker" not in Path(f"/proc/{k}/cmdline").read_bytes():
-                out.append(k)
-        except OSError:
-            pass
-    return out
+    """The run's DataLoader / renderer workers (not multiprocessing's resource tracker)."""
+    return child_pids(pid, skip=b"resource_tracker")
 
 
 def _fit(out: Path) -> list[str]:
