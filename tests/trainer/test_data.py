@@ -109,6 +109,24 @@ def test_train_pairs_draws(seqs):
         ds[17 + len(ds)].gap)  # next epoch redraws (same scene, new gap/frames)
 
 
+def test_train_pairs_exact_gaps(seqs):
+    """min_gap >= 1: every pair has a gap in min..max exactly (none shortened at a scene's end,
+    no gap 0), every allowed gap and both orders occur; the 2017 draw (min_gap 0) is unchanged
+    by passing its defaults explicitly."""
+    ds = TrainPairs(seqs, frame_shift=3, seed=0, min_gap=2, max_gap=5)
+    samples = [ds[k] for k in range(400)]
+    assert {int(s.gap) for s in samples} == {2, 3, 4, 5}
+    for s in samples:  # the target is the second frame's depth at the pair's real displacement
+        assert float(s.displacement) > 0 and torch.isfinite(s.target).all()
+    tz = [float(s.T_ref_tgt[2, 3]) for s in samples]
+    assert min(tz) < 0 < max(tz)
+    old, same = TrainPairs(seqs, frame_shift=3, seed=0), TrainPairs(seqs, 3, seed=0, max_gap=6)
+    for k in (0, 5, 77):
+        assert all(torch.equal(x, y) for x, y in zip(old[k], same[k], strict=True))
+    with pytest.raises(ValueError, match="training gaps 4..2"):
+        TrainPairs(seqs, frame_shift=3, min_gap=4, max_gap=2)
+
+
 def test_step_sampler_partition_and_resume():
     one = list(itertools.islice(iter(StepSampler(10, seed=1)), 40))
     r0 = list(itertools.islice(iter(StepSampler(10, seed=1, rank=0, world=2)), 20))

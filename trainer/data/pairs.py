@@ -179,12 +179,21 @@ class TrainPairs(_PairBase):
     """2017 training pairs. Each scene contributes ``length`` items per epoch; item ``index``
     (``index % len(self)`` selects the scene, the rest seeds the draws) picks a first frame
     ``i ~ U{0..N-1}``, a gap ``g ~ U{0..2*shift}``, ``j = min(N-1, i+g)``, swaps the order with
-    probability 1/2 and flips horizontally / vertically with probability 1/2 each."""
+    probability 1/2 and flips horizontally / vertically with probability 1/2 each.
+
+    ``min_gap >= 1`` draws exact gaps instead: ``g ~ U{min_gap..max_gap}`` (``max_gap`` 0 =
+    ``2*shift``; both capped at ``N-1``), then ``i ~ U{0..N-1-g}``, ``j = i+g``, so no pair has
+    gap 0 (a target of ``max_depth`` everywhere) and no gap is shortened at a scene's end.
+    ``min_gap`` 0 with ``max_gap`` > 0 is the 2017 draw with another top gap."""
 
     def __init__(self, sequences, frame_shift=3, max_depth=100.0, nominal=0.3, seed=0,
-                 swap=True, flips=True):
+                 swap=True, flips=True, min_gap=0, max_gap=0):
         super().__init__(sequences, frame_shift, max_depth, nominal)
         self.seed, self.swap, self.flips = int(seed), bool(swap), bool(flips)
+        self.min_gap = int(min_gap)
+        self.max_gap = int(max_gap) or 2 * self.shift
+        if not 0 <= self.min_gap <= self.max_gap:
+            raise ValueError(f"training gaps {min_gap}..{max_gap}: need 0 <= min <= max")
         self.items = np.repeat(np.arange(len(self.sequences)),
                                [s.length for s in self.sequences])
 
@@ -195,8 +204,13 @@ class TrainPairs(_PairBase):
         seq = self.sequences[self.items[index % len(self.items)]]
         rng = np.random.default_rng([self.seed, int(index)])
         n = seq.length
-        i = int(rng.integers(0, n))
-        j = min(n - 1, i + int(rng.integers(0, 2 * self.shift + 1)))
+        if self.min_gap == 0:  # the 2017 draw (its random stream kept as it was)
+            i = int(rng.integers(0, n))
+            j = min(n - 1, i + int(rng.integers(0, self.max_gap + 1)))
+        else:
+            g = int(rng.integers(min(self.min_gap, n - 1), min(self.max_gap, n - 1) + 1))
+            i = int(rng.integers(0, n - g))
+            j = i + g
         swap, hf, vf = rng.uniform(size=3) < 0.5
         if self.swap and swap:
             i, j = j, i

@@ -147,13 +147,16 @@ class PairChunk:
     swap: bool
     flips: bool
     samples_per_scene: int = 0
+    min_gap: int = 0
+    max_gap: int = 0
 
     def count(self, lengths: list[int]) -> int:
         return sum(self.samples_per_scene or n for n in lengths)
 
     def __call__(self, seqs, key: int):
         ds = TrainPairs(seqs, self.frame_shift, self.max_depth, self.nominal,
-                        seed=_chunk_seed(self.seed, key), swap=self.swap, flips=self.flips)
+                        seed=_chunk_seed(self.seed, key), swap=self.swap, flips=self.flips,
+                        min_gap=self.min_gap, max_gap=self.max_gap)
         return _shuffled(ds, self.seed, key, self.count([s.length for s in seqs]))
 
 

@@ -45,6 +45,11 @@ class SupervisedOptions:
                                              "multi-scale loss weights, 1/4..1/64")
     swap: bool = option(True, "randomly swap the order of the two frames")
     flips: bool = option(True, "random horizontal / vertical flips")
+    min_gap: int = option(0, "smallest frame gap of a training pair; 0 = the 2017 draw (gap "
+                          "0..max, shortened at a scene's end, gap-0 pairs included), >= 1 = "
+                          "exact gaps min..max (docs/speedrun.md)")
+    max_gap: int = option(0, "largest frame gap of a training pair (0 = 2 x frame_shift, the "
+                          "2017 range)")
     # Why "auto" (docs/training.md): the 2017 DepthNet takes stabilised pairs; on the tiny preset
     # (rotation up to 0.5 rad/s) 1500 supervised steps scored 1.09x the constant's Abs Rel
     # unstabilised and 0.95x stabilised. fit resolves "auto" once, from the training data,
@@ -77,6 +82,9 @@ class SupervisedOptions:
             raise ConfigError(f"stabilize={self.stabilize!r}: choose from {', '.join(STABILIZE)}")
         if len(self.loss_weights) != 5 or min(self.loss_weights) < 0:
             raise ConfigError(f"loss_weights={self.loss_weights!r} needs 5 values >= 0")
+        if self.min_gap < 0 or self.max_gap < 0 or (self.max_gap and self.min_gap > self.max_gap):
+            raise ConfigError(f"min_gap={self.min_gap}, max_gap={self.max_gap}: need 0 <= "
+                              "min_gap <= max_gap (max_gap 0 = 2 x frame_shift)")
         if self.loss not in SUPERVISED_LOSSES:
             raise ConfigError(f"loss={self.loss!r}: choose from {', '.join(SUPERVISED_LOSSES)}")
 
@@ -110,7 +118,7 @@ class SupervisedMethod:
         d, o = cfg.data, cfg.options
         train = TrainPairs(load_sequences(d.root, d.train_split), d.frame_shift, d.max_depth,
                            d.nominal_displacement, seed=cfg.train.seed, swap=o.swap,
-                           flips=o.flips)
+                           flips=o.flips, min_gap=o.min_gap, max_gap=o.max_gap)
         return train, self._val_pairs(cfg, load_sequences(d.root, d.val_split))
 
     def stream_datasets(self, cfg: RunConfig, spec):
@@ -118,7 +126,7 @@ class SupervisedMethod:
         scenes."""
         d, o = cfg.data, cfg.options
         make = PairChunk(d.frame_shift, d.max_depth, d.nominal_displacement, cfg.train.seed,
-                         o.swap, o.flips, spec.samples_per_scene)
+                         o.swap, o.flips, spec.samples_per_scene, o.min_gap, o.max_gap)
         return open_stream(spec, make, lambda seqs: self._val_pairs(cfg, seqs),
                            in_subprocess=d.workers != 0)  # None = auto: >= 1
 
