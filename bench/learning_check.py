@@ -145,7 +145,8 @@ def main() -> int:
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
         "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
         "steps_done": steps_done,
-        "loss": a.loss, "batch_norm": not a.no_batch_norm,
+        "loss": cfg.options.loss, "min_gap": cfg.options.min_gap,
+        "max_gap": cfg.options.max_gap, "batch_norm": not a.no_batch_norm,
         "head_init_depth": a.head_init_depth,
         "batch_size": a.batch_size, "bf16": used["bf16"],
         # what trained (a recipe replaces the check's own --lr and schedule)

@@ -24,7 +24,12 @@ Recipes of every method:
   supervised default until ``sr2``.
 - ``sr2`` (supervised): ``sr1`` at peak LR 4e-3, better than ``sr1`` on the three metrics
   together in the same screen (8e-3 traded Abs Rel for RMSE; a linear decay was level), so
-  it is the supervised default.
+  it was the supervised default until ``sr3``.
+- ``sr3`` (supervised): ``sr2`` with exact training gaps 2..6 (``min_gap 2``: no gap-0 pairs,
+  whose target is ``max_depth`` everywhere, and none shortened at a scene's end) and the
+  scale-invariant log loss (``log_l1_si``). In the third screen (two seeds) the gaps alone
+  beat ``sr2`` on Abs Rel, RMSE and d<1.25 together on both seeds, and the loss term added a
+  little on Abs Rel and RMSE on both (d<1.25 level on one); the supervised default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
 becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
@@ -52,7 +57,9 @@ _ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_dec
 RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "supervised": {"original": _ORIGINAL_2017, "v1": {},
                    "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}},
-                   "sr2": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50}}},
+                   "sr2": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50}},
+                   "sr3": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
+                           "options": {"min_gap": 2, "loss": "log_l1_si"}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
                      "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,
