@@ -22,7 +22,7 @@ from .core.splits import SPLITS, SceneSplits
 from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
-from .world.materials import sample_materials, with_materials
+from .world.materials import sample_materials
 from .world.scene import Scene, sample_scene
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
@@ -75,10 +75,11 @@ def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> Sc
     m = cfg.materials
     palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
                            procedural=m.mode == "matte" or m.procedural_textures)
-    scene = sample_scene(
-        rngs.scene, cfg.scene, motion.path_end(), palette, texture_rng=rngs.texture
-    )
-    scene = with_materials(scene, sample_materials(rngs.material, m, len(scene.primitives)))
+    # the materials come from their own stream: drawing them inside sample_scene (once the
+    # count is known) gives the primitives their materials without copying every primitive
+    scene = sample_scene(rngs.scene, cfg.scene, motion.path_end(), palette,
+                         texture_rng=rngs.texture,
+                         materials=lambda n: sample_materials(rngs.material, m, n))
     return SceneSpec(scene_index, motion, scene)
 
 

@@ -33,12 +33,13 @@ Distributions (per scene):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from ..core.config import SceneConfig
 from .geometry import make_transform, random_rotation
+from .materials import Material
 from .primitives import (  # noqa: F401  (HEIGHT/TORUS ranges re-exported: the scene API)
     HEIGHT_RATIO_RANGE,
     KINDS,
@@ -55,6 +56,7 @@ from .scene_model import (  # noqa: F401  (re-exported: the scene API lives here
     _segment_distance,
     bounding_radius,
     min_clearance,
+    plain_params,
 )
 
 # Frontal centres lie within this angle of +z (a 90° square view spans 45° to its sides and
@@ -69,32 +71,44 @@ def _log_uniform(lo: float, hi: float, u):
 
 
 def _rotations(q: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` Gaussian draws -> ``(..., 3, 3)`` uniform random rotations (as in
+    """``(M, 4)`` Gaussian draws -> ``(M, 3, 3)`` uniform random rotations (as in
     geometry.random_rotation, vectorised)."""
-    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
-    R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = (
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w))
-    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = (
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w))
-    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = (
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
-    return R
+    wxyz = np.ascontiguousarray((q / np.linalg.norm(q, axis=-1, keepdims=True)).T)  # (4, M)
+    # The nine products once (x * y and y * x are the same bits), then the entries' formulas
+    # term by term, three at a time: a dozen calls instead of forty.
+    p = wxyz[_ROT_I] * wxyz[_ROT_J]  # xx yy zz | xy xz yz | zw yw xw
+    R = np.empty((9, len(q)))
+    R[_ROT_DIAG] = 1 - 2 * (p[[1, 0, 0]] + p[[2, 2, 1]])  # 1 - 2 (yy + zz), (xx + zz), (xx + yy)
+    pair, cross = p[3:6], p[6:9]
+    R[_ROT_PLUS] = 2 * (pair + cross)  # 2 (xy + zw), 2 (xz + yw), 2 (yz + xw)
+    R[_ROT_MINUS] = 2 * (pair - cross)  # 2 (xy - zw), 2 (xz - yw), 2 (yz - xw)
+    return np.ascontiguousarray(R.T).reshape(len(q), 3, 3)  # C order, as the callers had it
 
 
-def _by_kind(code: np.ndarray, values: list) -> np.ndarray:
-    """``values[code]`` elementwise (a value per kind code, in KINDS order: an array
-    broadcastable with ``code`` or a scalar); what np.select over the kind masks gives, in one
-    pass."""
-    return np.choose(code, values)
+_ROT_I = np.array([1, 2, 3, 1, 1, 2, 3, 2, 1])  # product factors, indices into (w, x, y, z)
+_ROT_J = np.array([1, 2, 3, 2, 3, 3, 0, 0, 0])
+# where the results go in the row-major 3x3: diagonal; R10, R02, R21; R01, R20, R12
+_ROT_DIAG, _ROT_PLUS, _ROT_MINUS = [0, 4, 8], [3, 2, 7], [1, 6, 5]
 
 
-def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray):
+def _kind_groups(code: np.ndarray) -> list[tuple]:
+    """``[(record, indices), ...]``: each registered kind present in ``code`` (kind codes,
+    ``(M,)``) with the flat indices of its entries, in code order."""
+    counts = np.bincount(code, minlength=len(KINDS))
+    return [(rec, np.flatnonzero(code == c))
+            for c, rec in enumerate(KINDS.values()) if counts[c]]
+
+
+def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray, groups=None):
     """Shape numbers from characteristic sizes. code: index into KINDS; size, aspect: same
-    shape, aspect in [0, 1). Returns (p1, p2, bound): each kind's two shape numbers
-    (``PrimitiveKind.shape``) and its bounding radius. All linear in ``size``."""
-    p1, p2, bound = zip(*(rec.shape(size, aspect) for rec in KINDS.values()), strict=True)
-    return _by_kind(code, list(p1)), _by_kind(code, list(p2)), _by_kind(code, list(bound))
+    shape ``(M,)``, aspect in [0, 1); groups: :func:`_kind_groups` of ``code`` (computed when
+    None). Returns (p1, p2, bound): each kind's two shape numbers (``PrimitiveKind.shape``)
+    and its bounding radius. All linear in ``size``. Each kind's formula runs on its own
+    entries only (elementwise: the same bits as on every entry, then selected)."""
+    p1, p2, bound = np.empty_like(size), np.empty_like(size), np.empty_like(size)
+    for rec, idx in _kind_groups(code) if groups is None else groups:
+        p1[idx], p2[idx], bound[idx] = rec.shape(size[idx], aspect[idx])
+    return p1, p2, bound
 
 
 def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -103,19 +117,21 @@ def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) ->
     return _support_pair(code, p1, p2, n)[0]
 
 
-def _support_pair(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _support_pair(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray,
+                  groups=None) -> tuple[np.ndarray, np.ndarray]:
     """``(_support(.., n), _support(.., -n))``: kinds symmetric about their centre reuse the
     support along n; the others (``PrimitiveKind.support_neg``, e.g. the cone) give it from the
-    same arguments (the same bits as evaluating the support at -n: negation is exact)."""
-    a, b, k = p1[:, None], p2[:, None], code[:, None]
-    pos = [rec.support(a, b, n) for rec in KINDS.values()]
-    neg = [h if rec.support_neg is None else rec.support_neg(a, b, n)
-           for rec, h in zip(KINDS.values(), pos, strict=True)]
-    pos_k = _by_kind(k, pos)
-    if all(rec.support_neg is None for rec in KINDS.values()):
-        return pos_k, pos_k
-    return pos_k, _by_kind(k, neg)
+    same arguments (the same bits as evaluating the support at -n: negation is exact). Each
+    kind's support runs on its own rows only (``groups``: :func:`_kind_groups` of ``code``)."""
+    groups = _kind_groups(code) if groups is None else groups
+    pos = np.empty(n.shape[:-1])
+    neg = pos if all(rec.support_neg is None for rec, _ in groups) else np.empty_like(pos)
+    for rec, idx in groups:
+        a, b, m = p1[idx, None], p2[idx, None], n[idx]
+        pos[idx] = h = rec.support(a, b, m)
+        if neg is not pos:
+            neg[idx] = h if rec.support_neg is None else rec.support_neg(a, b, m)
+    return pos, neg
 
 
 def _sample_box_pose(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
@@ -154,11 +170,14 @@ def _max_distance(ub: np.ndarray, a: np.ndarray, h_pos: np.ndarray, h_neg: np.nd
     the box. Per box axis the extent along it is ``[s (ub - a h_neg), s (ub + a h_pos)]``
     (support of the unit-size shape, ``(M, 3)``), which must lie in ``[low, high]`` (the box
     relative to the path's start, ``low < 0 < high``): linear in s, so the bound is exact."""
-    top, bottom = ub + a[:, None] * h_pos, ub - a[:, None] * h_neg
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s_top = np.where(top > 0, high / top, np.inf)
-        s_bottom = np.where(bottom < 0, low / bottom, np.inf)
-    return np.minimum(s_top, s_bottom).min(-1)
+    a = a[:, None]
+    top, bottom = ub + a * h_pos, ub - a * h_neg
+    # inf where the side never reaches the wall; the quotients only where they count (no
+    # division by zero to silence, the same quotients)
+    s_top, s_bottom = np.full_like(top, np.inf), np.full_like(bottom, np.inf)
+    np.divide(high, top, out=s_top, where=top > 0)
+    np.divide(low, bottom, out=s_bottom, where=bottom < 0)
+    return np.minimum(s_top, s_bottom, out=s_top).min(-1)
 
 
 def _place(rng, cfg, codes, frontal, extents, R_box, origin_box, path_end):
@@ -177,20 +196,20 @@ def _place(rng, cfg, codes, frontal, extents, R_box, origin_box, path_end):
         k = min(_CHUNK, cfg.max_tries - tries)
         tries += k
         shape = (len(todo), k)
-        code = np.broadcast_to(codes[todo][:, None], shape).ravel()
-        front = np.broadcast_to(frontal[todo][:, None], shape).ravel()
+        code, front = np.repeat(codes[todo], k), np.repeat(frontal[todo], k)  # per candidate
+        groups = _kind_groups(code)
         # Fixed draws per candidate (10 numbers), whatever the kind: one stream, one layout.
         q = rng.normal(size=shape + (4,)).reshape(-1, 4)
         u_ang, u_aspect, u_cos, u_phi, u_dist = rng.uniform(size=(5,) + shape).reshape(5, -1)
         ang = _log_uniform(a_lo, a_hi, u_ang)
-        p1_unit, p2_unit, bound_unit = _shapes(code, np.ones_like(ang), u_aspect)
+        p1_unit, p2_unit, bound_unit = _shapes(code, np.ones_like(ang), u_aspect, groups)
         R_obj = _rotations(q)
         cos_t = np.where(front, 1.0 - u_cos * (1.0 - cos_front), 1.0 - 2.0 * u_cos)
         sin_t, phi = np.sqrt(np.maximum(1.0 - cos_t**2, 0.0)), 2.0 * math.pi * u_phi
         u = np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t], -1)  # world direction
         # Box axes in each object frame -> extent of the unit-size object along them.
         n_axes = np.einsum("ki,mkj->mij", R_box, R_obj)
-        h_pos, h_neg = _support_pair(code, p1_unit, p2_unit, n_axes)
+        h_pos, h_neg = _support_pair(code, p1_unit, p2_unit, n_axes, groups)
         s_max = _max_distance(u @ R_box, ang, h_pos, h_neg, low, high)
         fits = s_max >= d_lo
         hi_d = np.clip(s_max, d_lo, d_hi)
@@ -226,13 +245,17 @@ def _sample_lights(rng: np.random.Generator, intensities: Sequence[float]) -> tu
 
 def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarray,
                  texture_ids: Sequence[str], *,
-                 texture_rng: np.random.Generator | None = None) -> Scene:
+                 texture_rng: np.random.Generator | None = None,
+                 materials: Callable[[int], Sequence[Material]] | None = None) -> Scene:
     """Draw one scene around the camera path ``origin -> path_end`` (``(3,)`` m, world frame).
 
     texture_ids: the scene's palette; each wall and primitive gets one id from it, drawn from
     ``texture_rng`` (the conventions' texture stream), or from ``rng`` when it is None. The
     appearance draws (textures, wall photo scale, lights) come after all geometry draws, so the
     palette and the lights never change the geometry.
+    materials: called once with the primitive count, after every draw above; primitive i gets
+    item i of what it returns (None: no material, format 3's scenes). It draws from its own
+    stream (the pipeline's material rng), so the scene's draws do not depend on it.
     Raises SceneError when the box or a primitive cannot satisfy the constraints.
     """
     path_end = np.asarray(path_end, dtype=np.float64).reshape(3)
@@ -260,14 +283,28 @@ def sample_scene(rng: np.random.Generator, cfg: SceneConfig, path_end: np.ndarra
     r_lo, r_hi = cfg.wall_texture_repeats_range
     texture_scale = float(np.mean(extents)) / _log_uniform(r_lo, r_hi, trng.uniform())
     lights = _sample_lights(trng, cfg.light_intensities)
-    segments = {rec.name: rec.segments_of(cfg) for rec in KINDS.values()}
     T_obj = np.zeros((n, 4, 4))  # make_transform(R_obj[i], centre[i]) for every i at once
     T_obj[:, :3, :3], T_obj[:, :3, 3], T_obj[:, 3, 3] = R_obj, centre, 1.0
+    if not np.isfinite(T_obj).all():  # what Primitive's own check would say
+        raise SceneError("T_world_obj must be a finite (4, 4) array")
+    T_obj.setflags(write=False)  # each primitive's transform is a read-only row of it
+    mats = (None,) * n if materials is None else tuple(materials(n))
+    if len(mats) != n:
+        raise SceneError(f"{len(mats)} materials for {n} primitives")
+    recs = [KINDS[name] for name in names]
+    segments = [tuple(int(x) for x in rec.segments_of(cfg)) for rec in recs]
+    keys = [set(rec.params) for rec in recs]
+    tex_ids = [str(t) for t in texture_ids]
+    # The fields in their stored form already (plain floats, int tuples, a read-only finite
+    # transform, str ids): built unchecked (Primitive.trusted) but with the keys checked.
     prims = []
     for i, (code, a, b, tex) in enumerate(zip(codes.tolist(), p1.tolist(), p2.tolist(),
                                               prim_tex.tolist(), strict=True)):
-        rec = KINDS[names[code]]
-        prims.append(Primitive(rec.name, rec.params_of(a, b), segments[rec.name], T_obj[i],
-                               texture_ids[tex]))
-    box = Box(extents, T_world_box, tuple(texture_ids[j] for j in wall_tex), texture_scale)
+        rec = recs[code]
+        params = plain_params(rec.params_of(a, b))
+        if params.keys() != keys[code]:
+            raise SceneError(f"{rec.name} params must be {rec.params}, got {sorted(params)}")
+        prims.append(Primitive.trusted(rec.name, params, segments[code], T_obj[i],
+                                       tex_ids[tex], mats[i]))
+    box = Box(extents, T_world_box, tuple(tex_ids[j] for j in wall_tex), texture_scale)
     return Scene(box, tuple(prims), lights)

@@ -32,6 +32,13 @@ def _frozen(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     return arr
 
 
+def plain_params(params: dict[str, Any]) -> dict[str, Any]:
+    """``Primitive.params`` as stored: each value a float, or a list of floats (a new dict)."""
+    return {k: (v if type(v) is float
+                else float(v) if isinstance(v, float) or np.ndim(v) == 0
+                else [float(x) for x in v]) for k, v in params.items()}
+
+
 @dataclass(frozen=True, eq=False)
 class Box:
     """The textured room. extents: ``(3,) float64`` full side lengths (m, box frame);
@@ -93,12 +100,23 @@ class Primitive:
         if set(self.params) != set(rec.params):
             raise SceneError(f"{self.kind} params must be {rec.params}, "
                              f"got {sorted(self.params)}")
-        params = {k: (float(v) if isinstance(v, float) or np.ndim(v) == 0
-                      else [float(x) for x in v]) for k, v in self.params.items()}
-        object.__setattr__(self, "params", params)
+        object.__setattr__(self, "params", plain_params(self.params))
         object.__setattr__(self, "segments", tuple(int(s) for s in self.segments))
         object.__setattr__(self, "T_world_obj", _frozen(self.T_world_obj, (4, 4), "T_world_obj"))
         object.__setattr__(self, "texture", str(self.texture))
+
+    @classmethod
+    def trusted(cls, kind: str, params: dict[str, Any], segments: tuple[int, ...],
+                T_world_obj: np.ndarray, texture: str, material: Material | None = None
+                ) -> Primitive:
+        """A primitive from fields already in the form ``__post_init__`` gives them (a
+        registered kind; :func:`plain_params` with the record's keys; a tuple of ints; a
+        read-only finite ``(4, 4) float64`` array, kept as is, not copied; a str), unchecked:
+        the scene sampler's path, where checking and copying cost more than the sampling."""
+        p = object.__new__(cls)
+        p.__dict__.update(kind=kind, params=params, segments=segments, T_world_obj=T_world_obj,
+                          texture=texture, material=material)
+        return p
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Primitive):
