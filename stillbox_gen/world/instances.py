@@ -21,11 +21,11 @@ import numpy as np
 
 from .materials import WALL_ATTRIBUTES, Material, SceneShading
 from .mesh_primitives import _positive, _segments
-from .mesh_templates import BAKED_S, baked_template, wall_coefficients, walls_template
+from .mesh_templates import BAKED_S, ZERO_T, baked_template, wall_coefficients, walls_template
 from .primitives import KINDS
 
 WALLS = ("walls",)  # template key of the box's walls (the unit box, shared by every scene)
-_TEXTURED = Material("textured").attributes()
+_TEXTURED_VALUES = Material("textured").attribute_values()
 _WALL_ORDER = float("inf")
 
 
@@ -63,6 +63,15 @@ class SceneDraws:
         return list(dict.fromkeys(d.texture for d in self.draws))
 
 
+def _draw(template, texture, first, count, obj, material, object_id) -> Draw:
+    """``Draw(...)`` from fields of the right types, without the frozen dataclass's per-field
+    ``object.__setattr__`` (a scene has a few dozen draws)."""
+    d = object.__new__(Draw)
+    d.__dict__.update(template=template, texture=texture, first=first, count=count, object=obj,
+                      material=material, object_id=object_id)
+    return d
+
+
 def _object_rows(T: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``(N, 4, 4)`` T_world_obj, ``(N, 4)`` s, t -> ``(N, 8, 4) float32`` (see :class:`Draw`)."""
     A = T[:, :3, :3]
@@ -92,7 +101,7 @@ def scene_draws(scene, cfg, env_origin) -> SceneDraws:
     # One transform per primitive, then the six walls' (the unit box scaled, then placed).
     T = np.empty((n + 6, 4, 4))
     s, t = np.zeros((n + 6, 4)), np.zeros((n + 6, 4))
-    keys, segs = [], {}
+    keys, segs, coefs = [], {}, []
     for i, p in enumerate(prims):
         rec = KINDS[p.kind]
         seg = segs.get((p.kind, p.segments))
@@ -103,25 +112,29 @@ def scene_draws(scene, cfg, env_origin) -> SceneDraws:
         if coef is None:  # no template fits: this primitive's own mesh, in its object frame
             key = ("scene", i)
             templates[key] = baked_template(rec.mesh(p.params, seg))
-            s[i] = BAKED_S
+            coef = (BAKED_S, ZERO_T)
         else:
             key = ("kind", p.kind, seg)
             if key not in templates:
                 templates[key] = rec.template(seg)
-            s[i], t[i] = coef
         keys.append(key)
-        T[i] = p.T_world_obj
+        coefs.append(coef)
+    if n:  # one assignment each (the same values as row by row)
+        T[:n] = [p.T_world_obj for p in prims]
+        s[:n], t[:n] = [c[0] for c in coefs], [c[1] for c in coefs]
     T[n:] = box.T_world_box
     T[n:, :3, :3] *= e
     s[n:] = BAKED_S
     t[n:] = wall_coefficients(e, _positive("texture_scale", box.texture_scale))
     rows = _object_rows(T, s, t)
     dist = np.linalg.norm(T[:n, :3, 3] - mid, axis=1)
-    draws = [Draw(keys[i], str(prims[i].texture), 0, templates[keys[i]].num_faces, rows[i],
-                  (prims[i].material.attributes() if prims[i].material is not None
-                   else _TEXTURED), i + 1)
+    # every primitive's material row at once (float32 of the same values as attributes())
+    mats = np.array([_TEXTURED_VALUES if p.material is None else p.material.attribute_values()
+                     for p in prims], np.float32).reshape(n, len(_TEXTURED_VALUES))
+    draws = [_draw(keys[i], str(prims[i].texture), 0, templates[keys[i]].num_faces, rows[i],
+                   mats[i], i + 1)
              for i in np.argsort(dist, kind="stable").tolist()]
-    wall_draws = tuple(Draw(WALLS, str(tex), 2 * k, 2, rows[n + k], WALL_ATTRIBUTES, 0)
+    wall_draws = tuple(_draw(WALLS, str(tex), 2 * k, 2, rows[n + k], WALL_ATTRIBUTES, 0)
                        for k, tex in enumerate(box.textures))
     lights = getattr(scene, "lights", ())
     reflects = any(p.material is not None and p.material.reflection for p in prims)

@@ -56,8 +56,12 @@ class Material:
 
     def attributes(self) -> np.ndarray:
         """The 8 per-vertex values of :data:`ATTRIBUTES`, ``(8,) float32``."""
-        return np.array([*self.color, float(self.textured), self.f0, self.roughness,
-                         float(self.metal), float(self.reflection)], np.float32)
+        return np.array(self.attribute_values(), np.float32)
+
+    def attribute_values(self) -> list[float]:
+        """:meth:`attributes` as 8 Python floats (a scene's rows are converted at once)."""
+        return [*self.color, float(self.textured), self.f0, self.roughness, float(self.metal),
+                float(self.reflection)]
 
     def to_dict(self) -> dict[str, Any]:
         return {"kind": self.kind, "color": list(self.color), "textured": self.textured,
