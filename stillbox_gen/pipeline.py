@@ -323,8 +323,7 @@ def generate_shard(
         done_here = 0
         for fr in render_frames(cfg, scene_index, bank, renderer, here):
             pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion
-            for k in range(len(fr.poses)):
-                writers[r].write_frame(pos, k, fr.rgb[k], fr.depth[k])
+            writers[r].write_frames(pos, fr.rgb, fr.depth)
             for output, arrays in fr.extras.items():
                 for k, a in enumerate(arrays):
                     writers[r].write_extra(output, pos, k, a)

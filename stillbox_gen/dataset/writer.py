@@ -66,13 +66,24 @@ def encode_image(rgb: np.ndarray, output: OutputConfig) -> bytes:
     ``output.jpeg_encoder``: ``"simplejpeg"`` (the default since format 3: libjpeg-turbo,
     accurate integer DCT like Pillow, no Python image object per frame: ~3.7x faster at 64 px)
     or ``"pillow"`` (the bytes of format 1-2 datasets); other bytes, so it is part of the config."""
-    rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
+    return image_encoder(output)(rgb)
+
+
+def image_encoder(output: OutputConfig):
+    """``rgb (H, W, 3) uint8 -> bytes``: :func:`encode_image` with ``output``'s settings looked
+    up once (a writer encodes every frame of a shard with the same ones)."""
     if output.image_format == "jpg" and output.jpeg_encoder == "simplejpeg":
         import simplejpeg
 
-        return simplejpeg.encode_jpeg(
-            rgb, quality=int(output.jpeg_quality), colorspace="RGB",
-            colorsubsampling=_SIMPLEJPEG_SUBSAMPLING[output.jpeg_subsampling], fastdct=False)
+        kw = {"quality": int(output.jpeg_quality), "colorspace": "RGB",
+              "colorsubsampling": _SIMPLEJPEG_SUBSAMPLING[output.jpeg_subsampling],
+              "fastdct": False}
+        encode = simplejpeg.encode_jpeg
+        return lambda rgb: encode(np.ascontiguousarray(rgb, dtype=np.uint8), **kw)
+    return lambda rgb: _encode_pillow(np.ascontiguousarray(rgb, dtype=np.uint8), output)
+
+
+def _encode_pillow(rgb: np.ndarray, output: OutputConfig) -> bytes:
     from PIL import Image
 
     buf = io.BytesIO()
@@ -131,25 +142,37 @@ class ShardWriter:
             shutil.rmtree(self.stage_dir)
         self.stage_dir.mkdir(parents=True)
         self._stage = os.fspath(self.stage_dir)  # frames are joined as strings (per-frame cost)
+        self._encode = image_encoder(output)
 
     def write_frame(self, scene_pos: int, frame: int, rgb: np.ndarray, depth: np.ndarray) -> None:
         """rgb ``(H, W, 3) uint8``; depth ``(H, W) float32`` metres (z-depth)."""
-        stage = self._stage
-        data = encode_image(rgb, self.output)
-        _write_file(f"{stage}/{index.image_name(scene_pos, frame, self.image_format)}", data)
-        self.bytes_written += len(data)
-        depth_path = f"{stage}/{index.depth_name(scene_pos, frame, self.depth_format)}"
-        if self.depth_format == "npy":
-            # np.save's own bytes (cached header + raw data), written without an extra copy
-            depth = np.ascontiguousarray(depth, dtype=np.float32)
-            head = npy_bytes_header(depth.shape)
-            _write_file(depth_path, head, memoryview(depth).cast("B"))
-            self.bytes_written += len(head) + depth.nbytes
-        else:
-            from .exr import write_exr_depth
+        self.write_frames(scene_pos, np.asarray(rgb)[None], np.asarray(depth)[None], first=frame)
 
-            write_exr_depth(Path(depth_path), depth, self.output.exr_compression)
-            self.bytes_written += os.stat(depth_path).st_size
+    def write_frames(self, scene_pos: int, rgb: np.ndarray, depth: np.ndarray,
+                     first: int = 0) -> None:
+        """Frames ``first, first + 1, ...`` of a scene: rgb ``(N, H, W, 3) uint8``; depth
+        ``(N, H, W) float32`` metres (z-depth). The same files as :meth:`write_frame` per
+        frame, with the per-frame lookups done once."""
+        stage, npy = self._stage, self.depth_format == "npy"
+        encode = self._encode
+        head = npy_bytes_header(np.shape(depth)[1:]) if npy else b""  # every frame's shape
+        for k in range(len(rgb)):
+            frame = first + k
+            data = encode(rgb[k])
+            _write_file(f"{stage}/{index.image_name(scene_pos, frame, self.image_format)}",
+                        data)
+            self.bytes_written += len(data)
+            depth_path = f"{stage}/{index.depth_name(scene_pos, frame, self.depth_format)}"
+            if npy:
+                # np.save's own bytes (cached header + raw data), written without an extra copy
+                d = np.ascontiguousarray(depth[k], dtype=np.float32)
+                _write_file(depth_path, head, memoryview(d).cast("B"))
+                self.bytes_written += len(head) + d.nbytes
+            else:
+                from .exr import write_exr_depth
+
+                write_exr_depth(Path(depth_path), depth[k], self.output.exr_compression)
+                self.bytes_written += os.stat(depth_path).st_size
 
     def write_extra(self, output: str, scene_pos: int, frame: int, array: np.ndarray) -> None:
         """One frame's extra output (:mod:`extras`: ``"flow"`` ``(H, W, 2) float32``,
