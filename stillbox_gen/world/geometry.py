@@ -85,7 +85,8 @@ def quat_from_matrix(R: np.ndarray) -> np.ndarray:
 
 def matrix_from_quat(q: np.ndarray) -> np.ndarray:
     """Unit quaternion ``[w, x, y, z]`` -> ``(3, 3)`` rotation."""
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    # Python floats: the same IEEE double operations as on numpy scalars, at a third the cost
+    w, x, y, z = (np.asarray(q, dtype=np.float64) / np.linalg.norm(q)).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

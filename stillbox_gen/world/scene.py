@@ -146,17 +146,20 @@ def _sample_box_pose(rng: np.random.Generator, cfg: SceneConfig, path_end: np.nd
         R = random_rotation(rng)
         u = rng.uniform(size=3)
         d = R.T @ path_end  # path direction in the box frame
-        half = 0.5 * extents - m
-        q_lo = -half + np.maximum(-d, 0.0)  # feasible start positions, per box axis
-        q_hi = half - np.maximum(d, 0.0)
-        if np.any(q_hi < q_lo):
+        # Per box axis in Python floats (the same IEEE operations as elementwise numpy on
+        # 3-vectors, without a numpy call each).
+        half, dl = [0.5 * e - m for e in extents.tolist()], d.tolist()
+        # the feasible start positions, per box axis
+        q_lo = [-h + max(-di, 0.0) for h, di in zip(half, dl, strict=True)]
+        q_hi = [h - max(di, 0.0) for h, di in zip(half, dl, strict=True)]
+        if any(b < a for a, b in zip(q_lo, q_hi, strict=True)):
             continue
-        q0 = q_lo + u * (q_hi - q_lo)
-        z = R[2]  # world +z (the optical axis at frame 0) in the box frame
-        with np.errstate(divide="ignore", invalid="ignore"):
-            exit_t = np.where(z > 0, (half - q0) / z, np.where(z < 0, (-half - q0) / z, np.inf))
-        if exit_t.min() >= ahead:
-            return extents, R, q0
+        q0 = [a + ui * (b - a) for a, b, ui in zip(q_lo, q_hi, u.tolist(), strict=True)]
+        # where the optical axis at frame 0 (world +z; R[2] in the box frame) leaves the box
+        exit_t = min(((h - q) / z if z > 0 else (-h - q) / z if z < 0 else math.inf)
+                     for h, q, z in zip(half, q0, R[2].tolist(), strict=True))
+        if exit_t >= ahead:
+            return extents, R, np.array(q0)
     view = f" and {ahead:g} m of free view ahead" if ahead > 0 else ""
     raise SceneError(
         f"camera path of {np.linalg.norm(path_end):.3g} m does not fit in a box of extents "
