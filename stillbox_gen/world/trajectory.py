@@ -77,13 +77,18 @@ class Motion:
         if not self.has_rotation:
             quat = np.zeros((self.num_frames, 4))
             quat[:, 0] = 1.0
-            return np.broadcast_to(np.eye(3), (self.num_frames, 3, 3)).copy(), quat
+            R = np.zeros((self.num_frames, 3, 3))  # np.eye(3) per frame (no broadcast_to: slow)
+            R[:, _DIAG, _DIAG] = 1.0
+            return R, quat
         R = np.stack([so3_exp(t * self.angular_velocity) for t in self.times])
         return R, np.stack([quat_from_matrix(r) for r in R])
 
     def path_end(self) -> np.ndarray:
         """``(3,)`` camera centre at the last frame (the path is the segment 0 -> path_end)."""
         return self.velocity * self.time_step * (self.num_frames - 1)
+
+
+_DIAG = [0, 1, 2]
 
 
 def sample_motion(rng: np.random.Generator, cfg: TrajectoryConfig) -> Motion:
