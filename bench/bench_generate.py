@@ -17,6 +17,8 @@ repeat's own ratio (its two runs back to back: steadier on a shared machine).
 (b) end-to-end: ``stillbox_gen.pipeline.generate_shard`` with the real renderer and texture
     bank into a temp dir: scene sampling, meshing, rendering, JPEG + .npy writing, metadata;
     once per ``--jpeg-encoder`` (``output.jpeg_encoder``), interleaved with (a) in every repeat.
+    The temp dir is removed after the clock stops (earlier versions of this script timed its
+    removal too: ~0.3 ms of CPU a 64 px scene, ~1 % of its end-to-end time).
 
 (d) with ``--outputs SET [SET ...]`` (e.g. ``flow normals instances flow,normals,instances``):
     end-to-end with ``output.outputs`` = each SET (first ``--jpeg-encoder``), interleaved with
@@ -54,9 +56,14 @@ from stillbox_gen.world.geometry import intrinsics_from_fov
 
 
 def _timed(fn) -> tuple[float, float]:
+    """CPU and wall seconds of ``fn()``; what it returns, if not None, is called after the
+    clock stops (the end-to-end runs' removal of their output)."""
     c0, w0 = time.process_time(), time.perf_counter()
-    fn()
-    return time.process_time() - c0, time.perf_counter() - w0
+    after = fn()
+    c, w = time.process_time() - c0, time.perf_counter() - w0
+    if after is not None:
+        after()
+    return c, w
 
 
 def _best_interleaved(fns: dict, repeat: int) -> tuple[dict[str, tuple[float, float]], dict]:
@@ -159,8 +166,9 @@ def _measure(args, res, mode, bank, pipeline) -> tuple:
                 renderer.render(meshes, T, K, res, res)
 
     def end_to_end(c):
-        with tempfile.TemporaryDirectory() as tmp:
-            pipeline.generate_shard(c, 0, (res,), Path(tmp), renderer, bank)
+        tmp = tempfile.TemporaryDirectory()
+        pipeline.generate_shard(c, 0, (res,), Path(tmp.name), renderer, bank)
+        return tmp.cleanup  # deleting the dataset is no part of generating it: untimed
 
     fns = {"render": render_only}
     for enc, c in cfgs.items():
