@@ -320,8 +320,10 @@ def generate_shard(
     frames = 0
     for scene_index in max(scenes.values(), key=len):  # the others are prefixes of it
         here = tuple(r for r in resolutions if scene_index in positions[r])
-        done_here = 0
+        done_here, description = 0, None
         for fr in render_frames(cfg, scene_index, bank, renderer, here):
+            if description is None:  # the same at every resolution: built once, shared
+                description = fr.spec.scene.to_dict()
             pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion
             writers[r].write_frames(pos, fr.rgb, fr.depth)
             for output, arrays in fr.extras.items():
@@ -342,7 +344,7 @@ def generate_shard(
                     intrinsics=fr.K,
                     scene_index=scene_index,
                     seed=cfg.seed,
-                    scene=fr.spec.scene.to_dict(),
+                    scene=description,
                     outputs=o.outputs,
                 )
             )
