@@ -179,9 +179,18 @@ class ShardWriter:
         ``"normals"`` ``(H, W, 3) float32``, ``"instances"`` ``(H, W) uint16``)."""
         from . import extras
 
-        data = extras.encode(output, array)
-        (self.stage_dir / extras.file_name(output, scene_pos, frame)).write_bytes(data)
-        self.bytes_written += len(data)
+        path = f"{self._stage}/{extras.file_name(output, scene_pos, frame)}"
+        if extras.SUFFIX[output] == ".npy":
+            # extras.encode's bytes (np.save of the float32 array) from the cached header and
+            # the array's own buffer: np.save builds its header per call, ~0.1 ms a file
+            a = np.ascontiguousarray(array, dtype=np.float32)
+            head = npy_bytes_header(a.shape)
+            _write_file(path, head, memoryview(a).cast("B"))
+            self.bytes_written += len(head) + a.nbytes
+        else:
+            data = extras.encode(output, array)
+            _write_file(path, data)
+            self.bytes_written += len(data)
 
     def publish(self, metadata: dict) -> Path:
         """Write metadata.json last, fsync, and move the shard into the resolution root."""
