@@ -23,10 +23,14 @@ from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
 from .world.materials import sample_materials
-from .world.scene import Scene, sample_scene
+from .world.scene import Scene, SceneError, SceneJob, sample_scenes
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
 from .world.trajectory import Motion, sample_motion
+
+#: Scenes sampled together by generate_shard (world.placement: one numpy pass over all their
+#: candidates); a batch's specs are small (no pixels), rendered one scene at a time after.
+SAMPLE_BATCH = 32
 
 
 @dataclass(frozen=True)
@@ -70,26 +74,47 @@ class SceneFrames:
 def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> SceneSpec:
     """Draw scene ``scene_index``: motion first, then the texture palette, then the scene,
     then (from their own stream) the primitives' materials."""
-    rngs = scene_rngs(cfg.seed, scene_index)
-    motion = sample_motion(rngs.motion, cfg.trajectory)
+    (spec,) = build_scenes(cfg, [scene_index], bank)
+    if isinstance(spec, SceneError):
+        raise spec
+    return spec
+
+
+def build_scenes(cfg: GeneratorConfig, scene_indices, bank: TextureBank
+                 ) -> list[SceneSpec | SceneError]:
+    """:func:`build_scene` for each of ``scene_indices``, sampled as one batch
+    (:func:`world.scene.sample_scenes`: the same scenes, fewer numpy calls). Per index in
+    order: its SceneSpec, or the SceneError :func:`build_scene` would raise for it."""
     m = cfg.materials
-    palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
-                           procedural=m.mode == "matte" or m.procedural_textures)
-    # the materials come from their own stream: drawing them inside sample_scene (once the
-    # count is known) gives the primitives their materials without copying every primitive
-    scene = sample_scene(rngs.scene, cfg.scene, motion.path_end(), palette,
-                         texture_rng=rngs.texture,
-                         materials=lambda n: sample_materials(rngs.material, m, n))
-    return SceneSpec(scene_index, motion, scene)
+    motions, jobs = [], []
+    for i in scene_indices:
+        rngs = scene_rngs(cfg.seed, i)
+        motion = sample_motion(rngs.motion, cfg.trajectory)
+        palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
+                               procedural=m.mode == "matte" or m.procedural_textures)
+        motions.append(motion)
+        # the materials come from their own stream: drawing them inside the sampling (once
+        # the count is known) gives the primitives their materials without copying them
+        jobs.append(SceneJob(rngs.scene, motion.path_end(), palette, rngs.texture,
+                             lambda n, r=rngs.material: sample_materials(r, m, n)))
+    scenes = sample_scenes(cfg.scene, jobs)
+    return [s if isinstance(s, SceneError) else SceneSpec(i, motion, s)
+            for i, motion, s in zip(scene_indices, motions, scenes, strict=True)]
 
 
 def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, renderer,
-                  resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
+                  resolutions: tuple[int, ...],
+                  spec: SceneSpec | SceneError | None = None) -> Iterator[SceneFrames]:
     """Draw scene ``scene_index``, build what the renderer draws once and render every frame
     at each of ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that
     order): matte scenes as merged world-frame meshes (format 3's frames), scenes with
-    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`)."""
-    spec = build_scene(cfg, scene_index, bank)
+    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`).
+    ``spec``: the scene as :func:`build_scenes` gave it (drawn here when None; a SceneError
+    is raised here, as drawing it would)."""
+    if spec is None:
+        spec = build_scene(cfg, scene_index, bank)
+    elif isinstance(spec, SceneError):
+        raise spec
     meshes = scene_geometry(cfg, spec)  # the same object for every frame: renderers cache on it
     outputs = cfg.output.outputs
     labels = None  # the id/normal pass's mesh, built once per scene like the meshes
@@ -318,10 +343,15 @@ def generate_shard(
     scenes = {r: shard_scenes(cfg, shard_index, r) for r in resolutions}
     positions = {r: {i: pos for pos, i in enumerate(scenes[r])} for r in resolutions}
     frames = 0
-    for scene_index in max(scenes.values(), key=len):  # the others are prefixes of it
+    order = max(scenes.values(), key=len)  # the others are prefixes of it
+    specs: list = []  # the rest of the current batch, sampled together (build_scenes)
+    for n, scene_index in enumerate(order):
+        if not specs:
+            specs = build_scenes(cfg, order[n:n + SAMPLE_BATCH], bank)[::-1]
+        spec = specs.pop()
         here = tuple(r for r in resolutions if scene_index in positions[r])
         done_here, description = 0, None
-        for fr in render_frames(cfg, scene_index, bank, renderer, here):
+        for fr in render_frames(cfg, scene_index, bank, renderer, here, spec):
             if description is None:  # the same at every resolution: built once, shared
                 description = fr.spec.scene.to_dict()
             pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion

@@ -141,3 +141,34 @@ def test_write_extra_files_are_extras_encode_bytes(tmp_path, output, array):
     data = (Path(w.stage_dir) / extras.file_name(output, 1, 2)).read_bytes()
     assert data == extras.encode(output, array)
     assert w.bytes_written == len(data)
+
+
+@pytest.mark.parametrize("preset,over", [
+    ("stillbox", {}),
+    ("stillbox-rot", {"scene.primitive_kinds": ("cube", "sphere", "cone", "torus", "cylinder"),
+                      "seed": 4}),
+    # a small box kept far from the path: some scenes fail to place a primitive in the 40
+    # tries (three rounds of candidates), the others place theirs in one to three rounds
+    ("stillbox", {"scene.box_extent_range": (20.0, 40.0), "scene.camera_margin": 9.0,
+                  "scene.max_tries": 40, "seed": 11}),
+])
+def test_scenes_sampled_in_a_batch_are_the_scenes_sampled_alone(preset, over):
+    """build_scenes (generate_shard's batches) gives each scene, or its error, exactly as
+    build_scene does, whatever the batch holds."""
+    cfg = preset_config(preset).override(over).validate()
+    bank = TextureBank.bundled()
+    indices = [5, 0, 17, 3, 9, 12, 1, 30, 22, 8, 2, 14]
+    batch = pipeline.build_scenes(cfg, indices, bank)
+    errors = 0
+    for i, got in zip(indices, batch, strict=True):
+        try:
+            want = pipeline.build_scene(cfg, i, bank)
+        except Exception as e:  # noqa: BLE001 - the batch must hold the same error
+            assert type(got) is type(e) and str(got) == str(e)
+            errors += 1
+            continue
+        assert got.scene_index == i
+        assert index.dumps(got.scene.to_dict()) == index.dumps(want.scene.to_dict())
+        assert got.motion.poses().tobytes() == want.motion.poses().tobytes()
+    if "scene.camera_margin" in over:
+        assert 0 < errors < len(indices)  # the case it is there for
