@@ -28,9 +28,7 @@ from .world.seeding import scene_rngs
 from .world.textures import TextureBank
 from .world.trajectory import Motion, sample_motion
 
-#: Scenes sampled together by generate_shard (world.placement: one numpy pass over all their
-#: candidates); a batch's specs are small (no pixels), rendered one scene at a time after.
-SAMPLE_BATCH = 32
+SAMPLE_BATCH = 32  #: scenes generate_shard samples at once (build_scenes; specs are small)
 
 
 @dataclass(frozen=True)
@@ -82,9 +80,8 @@ def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> Sc
 
 def build_scenes(cfg: GeneratorConfig, scene_indices, bank: TextureBank
                  ) -> list[SceneSpec | SceneError]:
-    """:func:`build_scene` for each of ``scene_indices``, sampled as one batch
-    (:func:`world.scene.sample_scenes`: the same scenes, fewer numpy calls). Per index in
-    order: its SceneSpec, or the SceneError :func:`build_scene` would raise for it."""
+    """:func:`build_scene` of each index, sampled as one batch (``world.scene.sample_scenes``:
+    the same scenes): its SceneSpec, or the SceneError :func:`build_scene` would raise."""
     m = cfg.materials
     motions, jobs = [], []
     for i in scene_indices:
@@ -92,9 +89,7 @@ def build_scenes(cfg: GeneratorConfig, scene_indices, bank: TextureBank
         motion = sample_motion(rngs.motion, cfg.trajectory)
         palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
                                procedural=m.mode == "matte" or m.procedural_textures)
-        motions.append(motion)
-        # the materials come from their own stream: drawing them inside the sampling (once
-        # the count is known) gives the primitives their materials without copying them
+        motions.append(motion)  # materials: their own stream, drawn once the count is known
         jobs.append(SceneJob(rngs.scene, motion.path_end(), palette, rngs.texture,
                              lambda n, r=rngs.material: sample_materials(r, m, n)))
     scenes = sample_scenes(cfg.scene, jobs)
@@ -109,8 +104,7 @@ def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, ren
     at each of ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that
     order): matte scenes as merged world-frame meshes (format 3's frames), scenes with
     materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`).
-    ``spec``: the scene as :func:`build_scenes` gave it (drawn here when None; a SceneError
-    is raised here, as drawing it would)."""
+    ``spec``: :func:`build_scenes`'s item (None: drawn here; a SceneError is raised here)."""
     if spec is None:
         spec = build_scene(cfg, scene_index, bank)
     elif isinstance(spec, SceneError):
@@ -346,8 +340,7 @@ def generate_shard(
     order = max(scenes.values(), key=len)  # the others are prefixes of it
     specs: list = []  # the rest of the current batch, sampled together (build_scenes)
     for n, scene_index in enumerate(order):
-        if not specs:
-            specs = build_scenes(cfg, order[n:n + SAMPLE_BATCH], bank)[::-1]
+        specs = specs or build_scenes(cfg, order[n:n + SAMPLE_BATCH], bank)[::-1]
         spec = specs.pop()
         here = tuple(r for r in resolutions if scene_index in positions[r])
         done_here, description = 0, None

@@ -9,13 +9,15 @@ scenes' merged meshes) and, through ``generate_shard`` with the GL-free fake ren
 ``metadata.json`` and ``.npy`` file of a shard (depth, flow, normals). Image files (JPEG, PNG)
 are left out of the digests: their bytes belong to the codec libraries' versions; the writer
 tests below check them against the encoders instead. If a change is MEANT to alter scenes,
-bump the format version and recompute these digests with it.
+bump the format version and recompute these digests with it. The digests are per numpy build,
+CPU feature set and C library (:func:`_environment`): floats' last bits depend on them.
 """
 
 from __future__ import annotations
 
 import hashlib
 import io
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -37,17 +39,41 @@ CONFIGS = {
                                 "scene.num_primitives_range": (0, 30), "seed": 11}),
 }
 
-# _scene_digest over scenes 0..SCENES-1 and the shard digest, both computed with the code of
-# commit 2791de3 (before the per-scene speed work, which changed no bit of them)
 SCENES = 12
-SCENE_DIGESTS = {
-    "stillbox": "ff03cb5cd298264127bb6ddd53962763e5e45ac448a723e5cfa75ec24f282f81",
-    "stillbox-rot": "436d0047262aac5916d82c4eaf2a330f0ebcd23fc6de854dcedd48c71e792511",
-    "matte": "1562e82dd58200e0804a2520848197188df7e03dfbdb33425148bd5a9e361099",
-    "tiny-all-kinds": "0001b18229e31f5e6ae3e48fb0aabe1f1a4a774046a2c95beb3d0bb4e142dd70",
+
+
+def _environment() -> str:
+    """What the digests depend on beside the code: numpy's build and the CPU features its
+    float64 loops dispatch on (with AVX512_SKX, numpy's sin / cos / power are SVML's, whose
+    last bits differ from the C library's), and the C library (its libm otherwise)."""
+    features = np._core._multiarray_umath.__cpu_features__
+    libc = " ".join(platform.libc_ver())
+    return (f"numpy {np.__version__}, {platform.machine()}, {libc}, "
+            f"avx512_skx={bool(features.get('AVX512_SKX'))}")
+
+
+# Per environment: _scene_digest of scenes 0..SCENES-1 per config, and the shard digest; both
+# computed with the code of commit 2791de3 (before the per-scene speed work, which changed no
+# bit of them). Another environment gives other bits, for main as much as for any branch: add
+# its line from a checkout of that commit (this file's digest helpers run unchanged there).
+KNOWN = {
+    "numpy 2.4.6, x86_64, glibc 2.36, avx512_skx=False": {
+        "stillbox": "ff03cb5cd298264127bb6ddd53962763e5e45ac448a723e5cfa75ec24f282f81",
+        "stillbox-rot": "436d0047262aac5916d82c4eaf2a330f0ebcd23fc6de854dcedd48c71e792511",
+        "matte": "1562e82dd58200e0804a2520848197188df7e03dfbdb33425148bd5a9e361099",
+        "tiny-all-kinds": "0001b18229e31f5e6ae3e48fb0aabe1f1a4a774046a2c95beb3d0bb4e142dd70",
+        # sha256 of the metadata.json and .npy files of shard 0 (fake renderer, _shard_config)
+        "shard": "b47d42ac250335f0279e690e982a2c2cbbd3d2d2f550f454319eb7051e7e18b9",
+    },
 }
-# sha256 of the metadata.json and .npy files of shard 0 (fake renderer, _shard_config)
-SHARD_DIGEST = "b47d42ac250335f0279e690e982a2c2cbbd3d2d2f550f454319eb7051e7e18b9"
+
+
+def _known(key: str) -> str:
+    env = _environment()
+    if env not in KNOWN:
+        pytest.skip(f"no known answers recorded for {env!r} (only for {sorted(KNOWN)}): "
+                    "the batch and writer tests below still compare the fast paths")
+    return KNOWN[env][key]
 
 
 def _cfg(name: str):
@@ -85,7 +111,7 @@ def _scene_digest(cfg, n: int, bank) -> str:
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_sampled_scenes_and_draws_are_the_known_ones(name):
-    assert _scene_digest(_cfg(name), SCENES, TextureBank.bundled()) == SCENE_DIGESTS[name]
+    assert _scene_digest(_cfg(name), SCENES, TextureBank.bundled()) == _known(name)
 
 
 def _shard_config():
@@ -105,7 +131,7 @@ def test_shard_metadata_and_arrays_are_the_known_ones(tmp_path):
     for p in files:
         h.update(p.name.encode())
         h.update(p.read_bytes())
-    assert h.hexdigest() == SHARD_DIGEST
+    assert h.hexdigest() == _known("shard")
 
 
 def test_write_frames_is_write_frame_per_frame(tmp_path):
