@@ -182,7 +182,7 @@ class ShardWriter:
         path = f"{self._stage}/{extras.file_name(output, scene_pos, frame)}"
         if extras.SUFFIX[output] == ".npy":
             # extras.encode's bytes (np.save of the float32 array) from the cached header and
-            # the array's own buffer: np.save builds its header per call, ~0.1 ms a file
+            # the array's own buffer (np.save builds its header per call: ~15 µs a 64 px file)
             a = np.ascontiguousarray(array, dtype=np.float32)
             head = npy_bytes_header(a.shape)
             _write_file(path, head, memoryview(a).cast("B"))
