@@ -22,11 +22,13 @@ from .core.splits import SPLITS, SceneSplits
 from .dataset import index
 from .dataset.writer import ShardWriter, shard_is_complete
 from .world.geometry import intrinsics_from_fov
-from .world.materials import sample_materials, with_materials
-from .world.scene import Scene, sample_scene
+from .world.materials import sample_materials
+from .world.scene import Scene, SceneError, SceneJob, sample_scenes
 from .world.seeding import scene_rngs
 from .world.textures import TextureBank
 from .world.trajectory import Motion, sample_motion
+
+SAMPLE_BATCH = 32  #: scenes generate_shard samples at once (build_scenes; specs are small)
 
 
 @dataclass(frozen=True)
@@ -70,25 +72,43 @@ class SceneFrames:
 def build_scene(cfg: GeneratorConfig, scene_index: int, bank: TextureBank) -> SceneSpec:
     """Draw scene ``scene_index``: motion first, then the texture palette, then the scene,
     then (from their own stream) the primitives' materials."""
-    rngs = scene_rngs(cfg.seed, scene_index)
-    motion = sample_motion(rngs.motion, cfg.trajectory)
+    (spec,) = build_scenes(cfg, [scene_index], bank)
+    if isinstance(spec, SceneError):
+        raise spec
+    return spec
+
+
+def build_scenes(cfg: GeneratorConfig, scene_indices, bank: TextureBank
+                 ) -> list[SceneSpec | SceneError]:
+    """:func:`build_scene` of each index, sampled as one batch (``world.scene.sample_scenes``:
+    the same scenes): its SceneSpec, or the SceneError :func:`build_scene` would raise."""
     m = cfg.materials
-    palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
-                           procedural=m.mode == "matte" or m.procedural_textures)
-    scene = sample_scene(
-        rngs.scene, cfg.scene, motion.path_end(), palette, texture_rng=rngs.texture
-    )
-    scene = with_materials(scene, sample_materials(rngs.material, m, len(scene.primitives)))
-    return SceneSpec(scene_index, motion, scene)
+    motions, jobs = [], []
+    for i in scene_indices:
+        rngs = scene_rngs(cfg.seed, i)
+        motion = sample_motion(rngs.motion, cfg.trajectory)
+        palette = bank.palette(rngs.texture, cfg.scene.textures_per_scene,
+                               procedural=m.mode == "matte" or m.procedural_textures)
+        motions.append(motion)  # materials: their own stream, drawn once the count is known
+        jobs.append(SceneJob(rngs.scene, motion.path_end(), palette, rngs.texture,
+                             lambda n, r=rngs.material: sample_materials(r, m, n)))
+    scenes = sample_scenes(cfg.scene, jobs)
+    return [s if isinstance(s, SceneError) else SceneSpec(i, motion, s)
+            for i, motion, s in zip(scene_indices, motions, scenes, strict=True)]
 
 
 def render_frames(cfg: GeneratorConfig, scene_index: int, bank: TextureBank, renderer,
-                  resolutions: tuple[int, ...]) -> Iterator[SceneFrames]:
+                  resolutions: tuple[int, ...],
+                  spec: SceneSpec | SceneError | None = None) -> Iterator[SceneFrames]:
     """Draw scene ``scene_index``, build what the renderer draws once and render every frame
     at each of ``resolutions`` in turn (one :class:`SceneFrames` per resolution, in that
     order): matte scenes as merged world-frame meshes (format 3's frames), scenes with
-    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`)."""
-    spec = build_scene(cfg, scene_index, bank)
+    materials as draws of cached mesh templates (:mod:`stillbox_gen.world.instances`).
+    ``spec``: :func:`build_scenes`'s item (None: drawn here; a SceneError is raised here)."""
+    if spec is None:
+        spec = build_scene(cfg, scene_index, bank)
+    elif isinstance(spec, SceneError):
+        raise spec
     meshes = scene_geometry(cfg, spec)  # the same object for every frame: renderers cache on it
     outputs = cfg.output.outputs
     labels = None  # the id/normal pass's mesh, built once per scene like the meshes
@@ -317,13 +337,18 @@ def generate_shard(
     scenes = {r: shard_scenes(cfg, shard_index, r) for r in resolutions}
     positions = {r: {i: pos for pos, i in enumerate(scenes[r])} for r in resolutions}
     frames = 0
-    for scene_index in max(scenes.values(), key=len):  # the others are prefixes of it
+    order = max(scenes.values(), key=len)  # the others are prefixes of it
+    specs: list = []  # the rest of the current batch, sampled together (build_scenes)
+    for n, scene_index in enumerate(order):
+        specs = specs or build_scenes(cfg, order[n:n + SAMPLE_BATCH], bank)[::-1]
+        spec = specs.pop()
         here = tuple(r for r in resolutions if scene_index in positions[r])
-        done_here = 0
-        for fr in render_frames(cfg, scene_index, bank, renderer, here):
+        done_here, description = 0, None
+        for fr in render_frames(cfg, scene_index, bank, renderer, here, spec):
+            if description is None:  # the same at every resolution: built once, shared
+                description = fr.spec.scene.to_dict()
             pos, r, motion = positions[fr.resolution][scene_index], fr.resolution, fr.spec.motion
-            for k in range(len(fr.poses)):
-                writers[r].write_frame(pos, k, fr.rgb[k], fr.depth[k])
+            writers[r].write_frames(pos, fr.rgb, fr.depth)
             for output, arrays in fr.extras.items():
                 for k, a in enumerate(arrays):
                     writers[r].write_extra(output, pos, k, a)
@@ -342,7 +367,7 @@ def generate_shard(
                     intrinsics=fr.K,
                     scene_index=scene_index,
                     seed=cfg.seed,
-                    scene=fr.spec.scene.to_dict(),
+                    scene=description,
                     outputs=o.outputs,
                 )
             )
