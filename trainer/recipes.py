@@ -29,7 +29,10 @@ Recipes of every method:
   whose target is ``max_depth`` everywhere, and none shortened at a scene's end) and the
   scale-invariant log loss (``log_l1_si``). In the third screen (two seeds) the gaps alone
   beat ``sr2`` on Abs Rel, RMSE and d<1.25 together on both seeds, and the loss term added a
-  little on Abs Rel and RMSE on both (d<1.25 level on one); the supervised default.
+  little on Abs Rel and RMSE on both (d<1.25 level on one). At the 20-minute budget (paired
+  runs, docs/speedrun.md) its ``last.pt`` beat ``sr2``'s ``best.pt`` and ``last.pt`` on the three
+  metrics together; its ``best.pt`` (picked on val RMSE log) traded d<1.25 for Abs Rel. The
+  supervised default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
 becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
@@ -70,7 +73,7 @@ RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
 }
 
 #: The recipe of a new ``fit`` run without ``--recipe``, per method.
-DEFAULT_RECIPES: dict[str, str] = {"supervised": "sr2", "unsupervised": "v1", "sfmlearner": "v1"}
+DEFAULT_RECIPES: dict[str, str] = {"supervised": "sr3", "unsupervised": "v1", "sfmlearner": "v1"}
 
 
 def recipe_names(method: str) -> tuple[str, ...]:
