@@ -39,7 +39,9 @@ ADDED_SINCE_V1 = {
               "dampening": 0.0, "nesterov": False, "ema_decay": 0.0},
     # a time budget (none); the schedule's own length (0 = max_steps: a v1 run's schedule)
     "train": {"time_budget_min": 0.0, "schedule_steps": 0},
-    "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0}},
+    "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0},
+                # exact training gaps (docs/speedrun.md): off, the 2017 draw
+                "supervised": {"min_gap": 0, "max_gap": 0}},
     "top": {"recipe": ""},
 }
 UPGRADED_SINCE_V1 = {"supervised": {"stabilize": {False: "off", True: "on"}}}
