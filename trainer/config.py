@@ -270,6 +270,8 @@ class RunConfig:
         _check(t.progress_every >= 0, "train.progress_every", t.progress_every, "must be >= 0")
         if hasattr(self.options, "validate"):
             self.options.validate()
+        if hasattr(self.options, "validate_with"):  # rules that read other sections too
+            self.options.validate_with(self)
         return self
 
 

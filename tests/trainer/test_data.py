@@ -127,6 +127,26 @@ def test_train_pairs_exact_gaps(seqs):
         TrainPairs(seqs, frame_shift=3, min_gap=4, max_gap=2)
 
 
+def test_gap_range_is_checked_against_the_frame_shift():
+    """max_gap 0 means 2 x frame_shift, so min_gap above that is a config error (one line at
+    fit, exit 2), as is min_gap above an explicit max_gap or a negative gap."""
+    from trainer.config import ConfigError, DataConfig
+    from trainer.methods import run_config
+    from trainer.methods.supervised import SupervisedOptions
+
+    def cfg(shift, **gaps):
+        return run_config("supervised", data=DataConfig(frame_shift=shift),
+                          options=SupervisedOptions(**gaps))
+
+    assert cfg(3, min_gap=6).validate() and cfg(4, min_gap=8).validate()
+    with pytest.raises(ConfigError, match="min_gap=7 is above the largest training gap 6"):
+        cfg(3, min_gap=7).validate()
+    with pytest.raises(ConfigError, match="min_gap=5 is above the largest training gap 2"):
+        cfg(3, min_gap=5, max_gap=2).validate()
+    with pytest.raises(ConfigError, match="need >= 0"):
+        cfg(3, max_gap=-1).validate()
+
+
 def test_step_sampler_partition_and_resume():
     one = list(itertools.islice(iter(StepSampler(10, seed=1)), 40))
     r0 = list(itertools.islice(iter(StepSampler(10, seed=1, rank=0, world=2)), 20))

@@ -193,7 +193,7 @@ class TrainPairs(_PairBase):
         self.min_gap = int(min_gap)
         self.max_gap = int(max_gap) or 2 * self.shift
         if not 0 <= self.min_gap <= self.max_gap:
-            raise ValueError(f"training gaps {min_gap}..{max_gap}: need 0 <= min <= max")
+            raise ValueError(f"training gaps {min_gap}..{self.max_gap}: need 0 <= min <= max")
         self.items = np.repeat(np.arange(len(self.sequences)),
                                [s.length for s in self.sequences])
 

@@ -82,11 +82,17 @@ class SupervisedOptions:
             raise ConfigError(f"stabilize={self.stabilize!r}: choose from {', '.join(STABILIZE)}")
         if len(self.loss_weights) != 5 or min(self.loss_weights) < 0:
             raise ConfigError(f"loss_weights={self.loss_weights!r} needs 5 values >= 0")
-        if self.min_gap < 0 or self.max_gap < 0 or (self.max_gap and self.min_gap > self.max_gap):
-            raise ConfigError(f"min_gap={self.min_gap}, max_gap={self.max_gap}: need 0 <= "
-                              "min_gap <= max_gap (max_gap 0 = 2 x frame_shift)")
+        if self.min_gap < 0 or self.max_gap < 0:
+            raise ConfigError(f"min_gap={self.min_gap}, max_gap={self.max_gap}: need >= 0")
         if self.loss not in SUPERVISED_LOSSES:
             raise ConfigError(f"loss={self.loss!r}: choose from {', '.join(SUPERVISED_LOSSES)}")
+
+    def validate_with(self, run: RunConfig) -> None:
+        """The gap range against ``data.frame_shift`` (``max_gap`` 0 means 2 x it)."""
+        top = self.max_gap or 2 * run.data.frame_shift
+        if self.min_gap > top:
+            raise ConfigError(f"min_gap={self.min_gap} is above the largest training gap "
+                              f"{top} (max_gap={self.max_gap}; 0 = 2 x frame_shift)")
 
 
 class SupervisedMethod:
