@@ -155,7 +155,6 @@ class ShardWriter:
         frame, with the per-frame lookups done once."""
         stage, npy = self._stage, self.depth_format == "npy"
         encode = self._encode
-        head = npy_bytes_header(np.shape(depth)[1:]) if npy else b""  # every frame's shape
         for k in range(len(rgb)):
             frame = first + k
             data = encode(rgb[k])
@@ -164,10 +163,7 @@ class ShardWriter:
             self.bytes_written += len(data)
             depth_path = f"{stage}/{index.depth_name(scene_pos, frame, self.depth_format)}"
             if npy:
-                # np.save's own bytes (cached header + raw data), written without an extra copy
-                d = np.ascontiguousarray(depth[k], dtype=np.float32)
-                _write_file(depth_path, head, memoryview(d).cast("B"))
-                self.bytes_written += len(head) + d.nbytes
+                self.bytes_written += _write_npy(depth_path, depth[k])
             else:
                 from .exr import write_exr_depth
 
@@ -180,13 +176,8 @@ class ShardWriter:
         from . import extras
 
         path = f"{self._stage}/{extras.file_name(output, scene_pos, frame)}"
-        if extras.SUFFIX[output] == ".npy":
-            # extras.encode's bytes (np.save of the float32 array) from the cached header and
-            # the array's own buffer (np.save builds its header per call: ~15 µs a 64 px file)
-            a = np.ascontiguousarray(array, dtype=np.float32)
-            head = npy_bytes_header(a.shape)
-            _write_file(path, head, memoryview(a).cast("B"))
-            self.bytes_written += len(head) + a.nbytes
+        if extras.SUFFIX[output] == ".npy":  # extras.encode's bytes: np.save of float32
+            self.bytes_written += _write_npy(path, array)
         else:
             data = extras.encode(output, array)
             _write_file(path, data)
@@ -204,6 +195,16 @@ class ShardWriter:
             shutil.rmtree(self.final_dir)
         os.replace(self.stage_dir, self.final_dir)
         return self.final_dir
+
+
+def _write_npy(path: str, array: np.ndarray) -> int:
+    """Write ``array`` as float32 in ``np.save``'s exact bytes, from the cached header and the
+    array's own buffer (np.save builds its header per call: ~15 µs a 64 px file); returns the
+    bytes written."""
+    a = np.ascontiguousarray(array, dtype=np.float32)
+    head = npy_bytes_header(a.shape)
+    _write_file(path, head, memoryview(a).cast("B"))
+    return len(head) + a.nbytes
 
 
 def _write_file(path: str, *chunks) -> None:
