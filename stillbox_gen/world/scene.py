@@ -41,18 +41,10 @@ import numpy as np
 from ..core.config import SceneConfig
 from .geometry import make_transform, random_rotation
 from .materials import Material
-from .placement import (  # noqa: F401  (re-exported: the scene module's names before the split)
-    _CHUNK,
-    _EPS,
+from .placement import (  # noqa: F401  (FRONTAL_HALF_ANGLE re-exported: it was this module's)
     FRONTAL_HALF_ANGLE,
     Placement,
-    _kind_groups,
     _log_uniform,
-    _max_distance,
-    _rotations,
-    _shapes,
-    _support,
-    _support_pair,
     place_all,
 )
 from .primitives import (  # noqa: F401  (HEIGHT/TORUS ranges re-exported: the scene API)
