@@ -76,18 +76,14 @@ def _shapes(code: np.ndarray, size: np.ndarray, aspect: np.ndarray, groups=None)
     return p1, p2, bound
 
 
-def _support(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Support function ``max_{x in shape} n . x`` of the analytic shapes. code/p1/p2: ``(M,)``;
-    n: ``(M, A, 3)`` unit directions in the object frame. Returns ``(M, A)``."""
-    return _support_pair(code, p1, p2, n)[0]
-
-
 def _support_pair(code: np.ndarray, p1: np.ndarray, p2: np.ndarray, n: np.ndarray,
                   groups=None) -> tuple[np.ndarray, np.ndarray]:
-    """``(_support(.., n), _support(.., -n))``: kinds symmetric about their centre reuse the
-    support along n; the others (``PrimitiveKind.support_neg``, e.g. the cone) give it from the
-    same arguments (the same bits as evaluating the support at -n: negation is exact). Each
-    kind's support runs on its own rows only (``groups``: :func:`_kind_groups` of ``code``)."""
+    """The support functions ``max_{x in shape} n . x`` of the analytic shapes along ``n`` and
+    along ``-n``: code/p1/p2 ``(M,)``, n ``(M, A, 3)`` unit directions in the object frame,
+    each result ``(M, A)``. Kinds symmetric about their centre reuse the support along n;
+    the others (``PrimitiveKind.support_neg``, e.g. the cone) give it from the same arguments
+    (the same bits as evaluating the support at -n: negation is exact). Each kind's support
+    runs on its own rows only (``groups``: :func:`_kind_groups` of ``code``)."""
     groups = _kind_groups(code) if groups is None else groups
     pos = np.empty(n.shape[:-1])
     neg = pos if all(rec.support_neg is None for rec, _ in groups) else np.empty_like(pos)
