@@ -49,10 +49,13 @@ from pathlib import Path
 
 import numpy as np
 
-from stillbox_gen.core.config import JPEG_ENCODERS
-from stillbox_gen.core.presets import preset_config
-from stillbox_gen.factories import make_renderer
-from stillbox_gen.world.geometry import intrinsics_from_fov
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's code, as the other bench scripts (not an install's)
+
+from stillbox_gen.core.config import JPEG_ENCODERS  # noqa: E402
+from stillbox_gen.core.presets import preset_config  # noqa: E402
+from stillbox_gen.factories import make_renderer  # noqa: E402
+from stillbox_gen.world.geometry import intrinsics_from_fov  # noqa: E402
 
 
 def _timed(fn) -> tuple[float, float]:
