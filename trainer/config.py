@@ -109,6 +109,9 @@ class ModelConfig:
                                    "2018 code: 0.5")
     head_init_depth: float = option(10.0, "start the prediction heads at this depth (nominal m, "
                                           "small weights); 0 = the 2017 He init everywhere")
+    depth_activation: str = option("elu", "prediction heads' activation: elu = ELU + 1 (the "
+                                   "2017 code), exp = each head a log depth "
+                                   "(docs/speedrun.md)", ("elu", "exp"))
     # Why: BatchNorm's batch statistics depend on what a batch holds. A supervised DepthNet saw
     # mixed frame gaps (0..6); batches of the unsupervised method (or of footage) differ, and in
     # train mode the same weights then output ~5x deeper maps (docs/unsupervised.md).

@@ -39,6 +39,8 @@ ADDED_SINCE_V1 = {
               "dampening": 0.0, "nesterov": False, "ema_decay": 0.0},
     # a time budget (none); the schedule's own length (0 = max_steps: a v1 run's schedule)
     "train": {"time_budget_min": 0.0, "schedule_steps": 0},
+    # the heads' activation (docs/speedrun.md): ELU + 1, the only one before
+    "model": {"depth_activation": "elu"},
     "options": {"unsupervised": {"supervise_depth": False, "depth_loss_weight": 1.0},
                 # exact training gaps (docs/speedrun.md): off, the 2017 draw
                 "supervised": {"min_gap": 0, "max_gap": 0}},
@@ -52,6 +54,7 @@ def _as_loaded_now(config: dict, method: str) -> dict:
     cfg = copy.deepcopy(config)
     cfg["optim"].update(ADDED_SINCE_V1["optim"])
     cfg["train"].update(ADDED_SINCE_V1["train"])
+    cfg["model"].update(ADDED_SINCE_V1["model"])
     cfg.update(ADDED_SINCE_V1["top"])
     if isinstance(cfg.get("options"), dict):
         cfg["options"].update(ADDED_SINCE_V1["options"].get(method, {}))

@@ -98,3 +98,34 @@ def test_head_init_depth_starts_on_the_linear_side():
         outs = net(torch.rand(2, 6, 64, 64))
     for o in outs:
         assert float(o.min()) > 5.0 and float(o.max()) < 15.0  # no pixel saturated at 0
+
+
+def test_exp_heads_start_at_the_init_depth_and_are_log_depths():
+    torch.manual_seed(0)
+    net = DepthNet(batch_norm=True, head_init_depth=10.0, depth_activation="exp")
+    with torch.no_grad():
+        outs = net(torch.rand(2, 6, 64, 64))
+    for o in outs:
+        assert float(o.min()) > 8.0 and float(o.max()) < 12.5
+    head = torch.tensor([[[[-20.0, 0.0, math.log(40.0), 20.0]]]])
+    got = net._act(head)[0, 0]  # clamped to the documented log-depth range, then exp
+    assert got.tolist() == pytest.approx([math.exp(-9.0), 1.0, 40.0, math.exp(8.0)], rel=1e-5)
+
+
+def test_exp_heads_give_a_log_loss_the_same_gradient_at_every_depth():
+    """Why the option exists: through ELU + 1 a log loss's gradient on a head at depth d is
+    1 / d (a pixel at 50 m learns 50x slower than one at 1 m); through exp it is 1."""
+    net_elu = DepthNet(depth_activation="elu")
+    net_exp = DepthNet(depth_activation="exp")
+    target = torch.full((1, 1, 2), 100.0)  # above both predictions: same sign everywhere
+    for net, heads, want in ((net_elu, [4.0, 49.0], [1 / 5, 1 / 50]),
+                             (net_exp, [math.log(5.0), math.log(50.0)], [1.0, 1.0])):
+        x = torch.tensor(heads).reshape(1, 1, 1, 2).requires_grad_(True)
+        loss = supervised_loss("log_l1", [net._act(x)], target, (1.0,))
+        loss.backward()
+        assert (-x.grad.flatten() * 2).tolist() == pytest.approx(want, rel=1e-4)
+
+
+def test_unknown_depth_activation_is_refused():
+    with pytest.raises(ValueError, match="depth_activation='relu'"):
+        DepthNet(depth_activation="relu")

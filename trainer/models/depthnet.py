@@ -3,7 +3,8 @@
 Input ``x: (B, 6, H, W) float32`` = ``cat([first, second], dim=1)``, RGB values in ``[0, 1]``
 (normalised inside the model to ``(x - 0.5) / input_std``, so the normalisation travels with
 the weights). Output of :meth:`DepthNet.forward`: a list of 5 depth maps, finest first,
-``(B, H/4, W/4), (B, H/8, W/8), ... (B, H/64, W/64)`` float32, positive (ELU + 1), in metres
+``(B, H/4, W/4), (B, H/8, W/8), ... (B, H/64, W/64)`` float32, positive (``depth_activation``:
+ELU + 1 by default, as the 2017 code; ``exp`` makes each head a log depth), in metres
 *for the nominal displacement D0* between the two frames (multiply by ``d / D0`` for a real
 displacement ``d``). :meth:`DepthNet.predict` gives the finest map bilinearly upsampled to
 ``(B, H, W)``. H and W should be multiples of 64; other sizes work (decoder maps are cropped to
@@ -17,6 +18,15 @@ import math
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+#: Output activations of the prediction heads (the 2017 code takes the activation as an
+#: argument too). ``elu``: ELU + 1, linear above 1 m, so a log loss's gradient on a head
+#: shrinks as 1 / depth (far pixels learn slowly); ``exp``: the head is a log depth, a log
+#: loss's gradient is the same at every depth (docs/speedrun.md measures both).
+DEPTH_ACTIVATIONS = ("elu", "exp")
+# exp's head is clamped to [LOG_DEPTH_MIN, LOG_DEPTH_MAX] (~1e-4 m .. ~3000 m): finite
+# in float32 and bf16, far outside any nominal depth (max_depth is 100 m).
+LOG_DEPTH_MIN, LOG_DEPTH_MAX = -9.0, 8.0
 
 
 def _conv(cin: int, cout: int, stride: int, bn: bool) -> nn.Sequential:
@@ -49,10 +59,14 @@ class DepthNet(nn.Module):
     transposed convs with skips and upsampled coarser predictions; ~10.3 M parameters."""
 
     def __init__(self, batch_norm: bool = True, input_std: float = 0.2,
-                 head_init_depth: float = 0.0):
+                 head_init_depth: float = 0.0, depth_activation: str = "elu"):
         super().__init__()
+        if depth_activation not in DEPTH_ACTIVATIONS:
+            raise ValueError(f"depth_activation={depth_activation!r}: choose from "
+                             f"{', '.join(DEPTH_ACTIVATIONS)}")
         self.input_std = float(input_std)
         self.head_init_depth = float(head_init_depth)
+        self.depth_activation = depth_activation
         bn = batch_norm
         self.conv1 = _conv(6, 32, 2, bn)
         self.conv2 = _conv(32, 64, 2, bn)
@@ -97,15 +111,21 @@ class DepthNet(nn.Module):
         if self.head_init_depth > 0:
             # Start every prediction head near a constant depth, on ELU+1's linear side: the
             # He init gives large pre-activations, and pixels pushed far below 0 saturate at
-            # depth ~0 with ~0 gradient.
+            # depth ~0 with ~0 gradient. (exp: the head is log depth.)
+            if self.depth_activation == "exp":
+                bias = math.log(self.head_init_depth)
+            else:
+                bias = self.head_init_depth - 1.0
             for s in range(2, 7):
                 head = getattr(self, f"predict_depth{s}")
                 nn.init.normal_(head.weight, 0.0, 1e-3)
-                nn.init.constant_(head.bias, self.head_init_depth - 1.0)
+                nn.init.constant_(head.bias, bias)
 
-    @staticmethod
-    def _act(x: torch.Tensor) -> torch.Tensor:
-        return (F.elu(x) + 1.0)[:, 0]  # positive depth, (B, h, w)
+    def _act(self, x: torch.Tensor) -> torch.Tensor:
+        """Head ``(B, 1, h, w)`` -> positive depth ``(B, h, w)``, nominal metres."""
+        if self.depth_activation == "exp":
+            return x[:, 0].clamp(LOG_DEPTH_MIN, LOG_DEPTH_MAX).exp()
+        return (F.elu(x) + 1.0)[:, 0]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """``(B, 6, H, W)`` in [0, 1] -> 5 depth maps ``(B, H/2^s, W/2^s)``, s = 2..6."""
@@ -141,4 +161,5 @@ class DepthNet(nn.Module):
 def build_depthnet(model_cfg) -> DepthNet:
     """DepthNet from a :class:`trainer.config.ModelConfig`."""
     return DepthNet(batch_norm=model_cfg.batch_norm, input_std=model_cfg.input_std,
-                    head_init_depth=model_cfg.head_init_depth)
+                    head_init_depth=model_cfg.head_init_depth,
+                    depth_activation=model_cfg.depth_activation)
