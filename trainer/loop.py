@@ -51,6 +51,7 @@ from .feed import resolve_workers
 from .finetune import apply_phase, init_models, param_groups
 from .logging_utils import RunLogger, write_curves
 from .methods import get_method
+from .metrics import JOINT_DEPTH_SCORE, joint_depth_score
 from .optimizers import build_optimizer
 from .precision import apply_fast_path_guard, describe, resolve_fast_path
 from .run_paths import write_run_config
@@ -98,7 +99,8 @@ def set_train_mode(models: dict[str, nn.Module], cfg: RunConfig) -> None:
 @torch.no_grad()
 def validate(method, models: dict[str, nn.Module], loader, cfg: RunConfig,
              device: torch.device, want_images: bool = False):
-    """Mean of ``method.validation_step`` over the loader (NaN-skipping), plus images of the
+    """Mean of ``method.validation_step`` over the loader (NaN-skipping), with
+    :func:`trainer.metrics.joint_depth_score` where it has depth metrics, plus images of the
     first batch. Models are unwrapped and in eval mode here; train mode is restored."""
     bare = {n: unwrap(m) for n, m in models.items()}
     for m in bare.values():
@@ -116,7 +118,11 @@ def validate(method, models: dict[str, nn.Module], loader, cfg: RunConfig,
         if k == 0 and want_images:
             images = method.visualize(bare, batch, cfg)
     set_train_mode(bare, cfg)
-    return {k: sums[k] / counts[k] if counts[k] else float("nan") for k in sums}, images
+    results = {k: sums[k] / counts[k] if counts[k] else float("nan") for k in sums}
+    joint = joint_depth_score(results)  # from the means: a product of means, not a mean
+    if joint is not None:
+        results[JOINT_DEPTH_SCORE] = joint
+    return results, images
 
 
 # ----------------------------------------------------------------------------- fit

@@ -219,6 +219,29 @@ class MetricAccumulator:
         return {k: self._sum[group][k] for k in METRIC_NAMES}, self._n[group]
 
 
+#: The validation key that picks a depth network's best.pt (docs/speedrun.md): the product of
+#: the three metrics a record is judged on, with d<1.25 inverted (higher is better).
+JOINT_DEPTH_SCORE = "abs_rel_rmse_per_a1"
+A1_FLOOR = 1e-3  # one pixel in a thousand within 25 %
+
+
+def joint_depth_score(results: dict[str, float]) -> float | None:
+    """``abs_rel * rmse / a1`` from mean validation ``results`` (None without the three).
+
+    Lower is better. It is the cube of the geometric mean of the three ratios to any reference
+    (Abs Rel / ref, RMSE / ref, ref / d<1.25): the reference cancels when two checkpoints are
+    compared, and each metric's log enters with the same weight (halving Abs Rel is worth
+    doubling d<1.25). Abs Rel alone
+    rewards shrinking far depths and RMSE log stayed flat while the other metrics traded
+    (docs/speedrun.md); this score moves with all three. ``a1`` is floored at
+    :data:`A1_FLOOR`, so that networks with no pixel within 25 % (early in a run) still rank by
+    the other two and get a best.pt."""
+    if not all(k in results for k in ("abs_rel", "rmse", "a1")):
+        return None
+    a, r, d = (float(results[k]) for k in ("abs_rel", "rmse", "a1"))
+    return a * r / max(d, A1_FLOOR)
+
+
 # ----------------------------------------------------------------------------- pose errors
 
 

@@ -18,6 +18,7 @@ from trainer.ema import WeightEMA
 from trainer.loop import build_optimizer, validation_line
 from trainer.methods import config_from_dict, get_method, run_config
 from trainer.methods.losses import multiscale_log_l1, multiscale_log_l1_si
+from trainer.metrics import JOINT_DEPTH_SCORE, joint_depth_score
 from trainer.recipes import DEFAULT_RECIPES, RECIPES, apply_recipe
 from trainer.schedule import BudgetClock, lr_factor
 
@@ -114,9 +115,23 @@ def test_recipes_apply_record_and_round_trip():
     assert config_from_dict(old).recipe == ""
 
 
-def test_validation_picks_a_metric_that_does_not_reward_shrinking():
+def test_validation_picks_on_the_three_metrics_together():
     for name in ("supervised", "unsupervised", "sfmlearner"):
-        assert get_method(name).best_metric == "rmse_log"
+        assert get_method(name).best_metric == JOINT_DEPTH_SCORE == "abs_rel_rmse_per_a1"
+    # the sr3 seed-0 record run's val metrics at steps 1000 and 2037: RMSE log all but level
+    # (0.6505 vs 0.6510), Abs Rel better at 1000, RMSE and d<1.25 better at the end
+    mid = {"abs_rel": 0.668, "rmse": 17.26, "a1": 0.284}
+    end = {"abs_rel": 0.735, "rmse": 16.90, "a1": 0.324}
+    assert joint_depth_score(end) < joint_depth_score(mid)
+    # a lower Abs Rel bought by shrinking far depths: RMSE and d<1.25 much worse
+    shrunk = {"abs_rel": 0.40, "rmse": 30.0, "a1": 0.05}
+    assert joint_depth_score(shrunk) > joint_depth_score(mid)
+    # no pixel within 25 % still ranks by the other two (a best.pt early in a run)
+    none_close = joint_depth_score({"abs_rel": 0.5, "rmse": 9.0, "a1": 0.0})
+    assert none_close == pytest.approx(0.5 * 9.0 / 1e-3)
+    assert none_close < joint_depth_score({"abs_rel": 0.5, "rmse": 10.0, "a1": 0.0})
+    assert joint_depth_score({"abs_rel": 0.5, "photo": 0.1}) is None
+    assert joint_depth_score(mid) == pytest.approx(0.668 * 17.26 / 0.284)
     line = validation_line(5, {"mae": 3.0, "rmse_log": 0.5, "a1": 0.4, "rmse": 9.0,
                                "abs_rel": 0.3}, "rmse_log")
     assert line.startswith("val step 5: abs_rel 0.3, rmse 9, a1 0.4, rmse_log 0.5, mae 3")
@@ -159,6 +174,11 @@ def test_time_budget_stops_cleanly_with_ema_and_resumes(fake_root, tmp_path, cap
     rows = (run / "metrics.csv").read_text()
     for tag in ("val/abs_rel", "val/rmse", "val/a1", "val/rmse_log"):
         assert tag in rows
+    val = {r.split(",")[1][4:]: float(r.split(",")[2]) for r in rows.splitlines()
+           if r.split(",")[1].startswith("val/")}
+    # best.pt's score is the product of the validation MEANS (a1 may be 0 on this fake data)
+    want = val["abs_rel"] * val["rmse"] / max(val["a1"], 1e-3)
+    assert val[JOINT_DEPTH_SCORE] == pytest.approx(want, rel=1e-5)
     lr = [float(r.split(",")[2]) for r in rows.splitlines() if ",train/lr," in r]
     assert lr[-1] < lr[0] or len(lr) == 1  # the cosine decays with the time used
     # a resumed run whose budget is spent stops at once (and says where it is)

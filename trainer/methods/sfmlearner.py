@@ -48,7 +48,7 @@ from ..data.pairs import images_to_float
 from ..data.sequences import SequenceBatch, is_footage_folder, open_sequences
 from ..data.streaming import WindowChunk, open_stream, sequence_windows
 from ..geometry import gt_relative_poses
-from ..metrics import scaled_metrics, window_pose_errors
+from ..metrics import JOINT_DEPTH_SCORE, scaled_metrics, window_pose_errors
 from ..models.dispnet import DispNet
 from ..models.posexpnet import PoseExpNet
 from ..precision import fp32, to_fp32
@@ -177,9 +177,10 @@ class SfMLearnerMethod:
 
     name = "sfmlearner"
     options_class = SfMLearnerOptions
-    # P scale; RMSE log, not Abs Rel, which rewards shrinking far depths (docs/speedrun.md);
-    # switched to "photo" when the validation set has no depth
-    best_metric = "rmse_log"
+    # Why the three together (docs/speedrun.md): Abs Rel alone rewards shrinking far depths
+    # (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE log
+    # stayed flat while the others traded; switched to "photo" when the validation set has no depth
+    best_metric = JOINT_DEPTH_SCORE
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return build_models(cfg)
@@ -187,7 +188,7 @@ class SfMLearnerMethod:
     def train_datasets(self, cfg: RunConfig):
         o, d = cfg.options, cfg.data
         footage = is_footage_folder(d.root, d.val_split)
-        self.best_metric = "photo" if footage else "rmse_log"
+        self.best_metric = "photo" if footage else JOINT_DEPTH_SCORE
         kw = dict(image_size=o.image_size)
         return (open_sequences(d.root, d.train_split, o.seq_length, o.frame_gap, train=True,
                                seed=cfg.train.seed, flips=o.flips, **kw),

@@ -23,7 +23,7 @@ from ..checkpoint import load_models
 from ..config import ConfigError, RunConfig
 from ..data.pairs import EvalPairs, PairBatch, TrainPairs, chw_to_hwc, load_sequences, pair_input
 from ..data.streaming import PairChunk, open_stream
-from ..metrics import scaled_metrics
+from ..metrics import JOINT_DEPTH_SCORE, scaled_metrics
 from ..models import build_depthnet
 from . import EvalModels
 from .depthnet_eval import DEPTHNET_MODES, depthnet_predictor
@@ -101,9 +101,10 @@ class SupervisedMethod:
 
     name = "supervised"
     options_class = SupervisedOptions
-    # Why not Abs Rel (docs/speedrun.md): it rewards shrinking far depths; a best.pt picked on it
-    # scored worse than a constant on RMSE and d<1.25. RMSE log is symmetric in over / under.
-    best_metric = "rmse_log"
+    # Why the three together (docs/speedrun.md): Abs Rel alone rewards shrinking far depths
+    # (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE log
+    # stayed flat while the others traded
+    best_metric = JOINT_DEPTH_SCORE
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return {"depthnet": build_depthnet(cfg.model)}

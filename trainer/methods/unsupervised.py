@@ -36,7 +36,7 @@ from ..data.pairs import images_to_float
 from ..data.sequences import SequenceBatch, is_footage_folder, open_sequences
 from ..data.streaming import WindowChunk, open_stream, sequence_windows
 from ..geometry import gt_relative_poses
-from ..metrics import scaled_metrics, window_pose_errors
+from ..metrics import JOINT_DEPTH_SCORE, scaled_metrics, window_pose_errors
 from ..models import build_depthnet
 from ..models.posenet import PoseNet, pose_matrices, relative_to_target
 from ..precision import fp32
@@ -314,9 +314,10 @@ class UnsupervisedMethod:
 
     name = "unsupervised"
     options_class = UnsupervisedOptions
-    # RMSE log, not Abs Rel, which rewards shrinking far depths (docs/speedrun.md); switched
-    # to "photo" when the validation set has no depth
-    best_metric = "rmse_log"
+    # Why the three together (docs/speedrun.md): Abs Rel alone rewards shrinking far depths
+    # (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE log
+    # stayed flat while the others traded; switched to "photo" when the validation set has no depth
+    best_metric = JOINT_DEPTH_SCORE
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:
         return build_models(cfg)
@@ -326,7 +327,7 @@ class UnsupervisedMethod:
         footage = is_footage_folder(d.root, d.val_split)
         if o.supervise_depth and is_footage_folder(d.root, d.train_split):
             raise ConfigError(f"--supervise-depth needs GT depth: {d.root} is a footage folder")
-        self.best_metric = "photo" if footage else "rmse_log"
+        self.best_metric = "photo" if footage else JOINT_DEPTH_SCORE
         kw = dict(image_size=o.image_size)
         train = open_sequences(d.root, d.train_split, o.seq_length, o.frame_gap, train=True,
                                seed=cfg.train.seed, flips=o.flips,
