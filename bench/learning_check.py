@@ -146,8 +146,9 @@ def main() -> int:
         "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
         "steps_done": steps_done,
         "loss": cfg.options.loss, "min_gap": cfg.options.min_gap,
-        "max_gap": cfg.options.max_gap, "batch_norm": not a.no_batch_norm,
-        "head_init_depth": a.head_init_depth,
+        "max_gap": cfg.options.max_gap, "batch_norm": cfg.model.batch_norm,
+        "head_init_depth": cfg.model.head_init_depth,
+        "depth_activation": cfg.model.depth_activation,
         "batch_size": a.batch_size, "bf16": used["bf16"],
         # what trained (a recipe replaces the check's own --lr and schedule)
         "optim": {k: cfg.optim.__dict__[k] for k in ("optimizer", "lr", "schedule",

@@ -33,6 +33,12 @@ Recipes of every method:
   runs, docs/speedrun.md) its ``last.pt`` beat ``sr2``'s ``best.pt`` and ``last.pt`` on the three
   metrics together; its ``best.pt`` (picked on val RMSE log) traded d<1.25 for Abs Rel. The
   supervised default.
+- ``sr4`` (supervised): ``sr3`` with log-depth heads (``depth_activation exp``: the same
+  layers and parameters, each head's output exponentiated instead of ELU + 1, so a log loss's
+  gradient is the same at every depth). In the fourth screen (600 steps, two seeds) it beat
+  ``sr3`` on Abs Rel and RMSE on both seeds (d<1.25 level on one, better on the other); at
+  the 20-minute budget (3 paired seeds) it was level with ``sr3`` (RMSE 1.5 % lower, Abs Rel
+  and d<1.25 within the seeds' spread), so it is not a default.
 
 :data:`DEFAULT_RECIPES` names what ``fit`` uses without ``--recipe`` (new runs). A recipe
 becomes a method's default only when the speed-run screen measured it better on Abs Rel, RMSE
@@ -62,6 +68,9 @@ RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
                    "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}},
                    "sr2": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50}},
                    "sr3": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
+                           "options": {"min_gap": 2, "loss": "log_l1_si"}},
+                   "sr4": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
+                           "model": {"depth_activation": "exp"},
                            "options": {"min_gap": 2, "loss": "log_l1_si"}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},

@@ -101,6 +101,10 @@ def test_recipes_apply_record_and_round_trip():
             cfg = apply_recipe(run_config(method), name)
             assert cfg.recipe == name
             assert config_from_dict(json.loads(cfg.to_json())) == cfg
+    # sr4 is sr3 with log-depth heads, nothing else
+    sr3, sr4 = (apply_recipe(run_config("supervised"), n) for n in ("sr3", "sr4"))
+    assert (sr3.model.depth_activation, sr4.model.depth_activation) == ("elu", "exp")
+    assert sr4.replace(recipe="sr3", model=sr3.model) == sr3
     orig = apply_recipe(run_config("supervised"), "original")
     assert (orig.optim.optimizer, orig.optim.lr, orig.options.loss,
             orig.model.head_init_depth) == ("sgd", 0.01, "l1", 0.0)
