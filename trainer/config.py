@@ -100,6 +100,10 @@ class DataConfig:
     val_max_pairs: int = option(0, "cap on validation pairs per validation pass (0 = all)")
 
 
+#: DepthNet's head activations (trainer.models.depthnet says what each does).
+DEPTH_ACTIVATIONS = ("elu", "exp")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """DepthNet hyper-parameters (docs/training.md, "Model")."""
@@ -111,7 +115,7 @@ class ModelConfig:
                                           "small weights); 0 = the 2017 He init everywhere")
     depth_activation: str = option("elu", "prediction heads' activation: elu = ELU + 1 (the "
                                    "2017 code), exp = each head a log depth "
-                                   "(docs/speedrun.md)", ("elu", "exp"))
+                                   "(docs/speedrun.md)", DEPTH_ACTIVATIONS)
     # Why: BatchNorm's batch statistics depend on what a batch holds. A supervised DepthNet saw
     # mixed frame gaps (0..6); batches of the unsupervised method (or of footage) differ, and in
     # train mode the same weights then output ~5x deeper maps (docs/unsupervised.md).

@@ -231,11 +231,11 @@ def joint_depth_score(results: dict[str, float]) -> float | None:
     Lower is better. It is the cube of the geometric mean of the three ratios to any reference
     (Abs Rel / ref, RMSE / ref, ref / d<1.25): the reference cancels when two checkpoints are
     compared, and each metric's log enters with the same weight (halving Abs Rel is worth
-    doubling d<1.25). Abs Rel alone
-    rewards shrinking far depths and RMSE log stayed flat while the other metrics traded
-    (docs/speedrun.md); this score moves with all three. ``a1`` is floored at
-    :data:`A1_FLOOR`, so that networks with no pixel within 25 % (early in a run) still rank by
-    the other two and get a best.pt."""
+    doubling d<1.25). Why not one metric (docs/speedrun.md): Abs Rel alone rewards shrinking
+    far depths (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE
+    log stayed flat while the other metrics traded; this score moves with all three. ``a1`` is
+    floored at :data:`A1_FLOOR`, so that networks with no pixel within 25 % (early in a run)
+    still rank by the other two and get a best.pt."""
     if not all(k in results for k in ("abs_rel", "rmse", "a1")):
         return None
     a, r, d = (float(results[k]) for k in ("abs_rel", "rmse", "a1"))

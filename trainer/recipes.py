@@ -62,16 +62,16 @@ _ORIGINAL_2017 = {
 _ADAM_2E4 = {"optimizer": "adam", "lr": 2e-4, "betas": (0.9, 0.999), "weight_decay": 0.0,
              "schedule": "constant", "warmup_steps": 0, "grad_clip": 0.0, "ema_decay": 0.0}
 
+_SR3 = {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
+        "options": {"min_gap": 2, "loss": "log_l1_si"}}
+
 #: ``{method: {recipe: {section: {field: value}}}}``; ``options`` = the method's options.
 RECIPES: dict[str, dict[str, dict[str, dict[str, Any]]]] = {
     "supervised": {"original": _ORIGINAL_2017, "v1": {},
                    "sr1": {"optim": {"lr": 2e-3, "schedule": "cosine", "warmup_steps": 50}},
                    "sr2": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50}},
-                   "sr3": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
-                           "options": {"min_gap": 2, "loss": "log_l1_si"}},
-                   "sr4": {"optim": {"lr": 4e-3, "schedule": "cosine", "warmup_steps": 50},
-                           "model": {"depth_activation": "exp"},
-                           "options": {"min_gap": 2, "loss": "log_l1_si"}}},
+                   "sr3": _SR3,
+                   "sr4": {**_SR3, "model": {"depth_activation": "exp"}}},
     "unsupervised": {
         "original": {"optim": _ADAM_2E4, "model": {"input_std": 0.5, "head_init_depth": 0.0},
                      "options": {"ssim_alpha": 0.075, "smooth_weight": 3.0,

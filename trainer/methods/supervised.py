@@ -101,9 +101,7 @@ class SupervisedMethod:
 
     name = "supervised"
     options_class = SupervisedOptions
-    # Why the three together (docs/speedrun.md): Abs Rel alone rewards shrinking far depths
-    # (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE log
-    # stayed flat while the others traded
+    # Abs Rel, RMSE and d<1.25 together (trainer.metrics.joint_depth_score says why)
     best_metric = JOINT_DEPTH_SCORE
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:

@@ -314,9 +314,8 @@ class UnsupervisedMethod:
 
     name = "unsupervised"
     options_class = UnsupervisedOptions
-    # Why the three together (docs/speedrun.md): Abs Rel alone rewards shrinking far depths
-    # (a best.pt picked on it was worse than a constant on RMSE and d<1.25), and RMSE log
-    # stayed flat while the others traded; switched to "photo" when the validation set has no depth
+    # Abs Rel, RMSE and d<1.25 together (trainer.metrics.joint_depth_score says why);
+    # switched to "photo" when the validation set has no depth
     best_metric = JOINT_DEPTH_SCORE
 
     def build_models(self, cfg: RunConfig) -> dict[str, nn.Module]:

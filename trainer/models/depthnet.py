@@ -19,11 +19,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-#: Output activations of the prediction heads (the 2017 code takes the activation as an
-#: argument too). ``elu``: ELU + 1, linear above 1 m, so a log loss's gradient on a head
-#: shrinks as 1 / depth (far pixels learn slowly); ``exp``: the head is a log depth, a log
-#: loss's gradient is the same at every depth (docs/speedrun.md measures both).
-DEPTH_ACTIVATIONS = ("elu", "exp")
+from ..config import DEPTH_ACTIVATIONS
+
+# The heads' activations (DEPTH_ACTIVATIONS; the 2017 code takes the activation as an argument
+# too). ``elu``: ELU + 1, linear above 1 m, so a log loss's gradient on a head shrinks as
+# 1 / depth (far pixels learn slowly); ``exp``: the head is a log depth, a log loss's gradient
+# is the same at every depth (docs/speedrun.md measures both).
 # exp's head is clamped to [LOG_DEPTH_MIN, LOG_DEPTH_MAX] (~1e-4 m .. ~3000 m): finite
 # in float32 and bf16, far outside any nominal depth (max_depth is 100 m).
 LOG_DEPTH_MIN, LOG_DEPTH_MAX = -9.0, 8.0
