@@ -4,11 +4,14 @@ Generates a few hundred 64 px Still Box scenes (no rotation, 0.1 m/frame; scenes
 80/10/10 into train/val/test), trains DepthNet for ``--steps`` steps on CPU (``best.pt`` chosen
 on val), then compares *test* Abs Rel (pose scale, i.e. metric depth from the real
 displacement) of ``best.pt`` and ``last.pt`` with the best constant answer: each image's own
-median GT depth (which even knows the scale). Goal: Abs Rel <= 0.6 x the constant's, for the
-checkpoint that the validation split picked (best.pt) on the test split, which nothing saw.
+median GT depth (which even knows the scale). Goal, for the checkpoint that the validation
+split picked (best.pt) on the test split, which nothing saw: Abs Rel <= 0.6 x the constant's
+AND RMSE below and d<1.25 above the constant's (Abs Rel alone is passed by a network that
+shrinks every depth: a 3-step network scores 0.56 x).
 
     .venv/bin/python bench/learning_check.py --out /tmp/lc [--scenes 800] [--steps 6000]
         [--loss log_l1|l1] [--bf16] [--channels-last] [--fp32] [--budget-min 20] [--recipe NAME]
+        [--stream [--stream-chunk-scenes 32] [--stream-samples-per-scene 40]]
 
 Precision: as ``fit`` decides it (trainer/precision.py: "auto" per device and method, or
 ``STILLBOX_FAST_PATH``) unless ``--bf16`` / ``--channels-last`` (force them on) or ``--fp32``
@@ -20,6 +23,14 @@ with a named recipe (trainer.recipes, docs/speedrun.md) instead of the check's o
 (lr, schedule, loss, head init, BatchNorm); the data, batch, seed, threads, precision and
 validation stay the check's. The report gives Abs Rel, RMSE and d<1.25 of best.pt and last.pt
 against the constant (Abs Rel alone rewards shrinking far depths).
+
+``--stream`` trains on fresh scenes instead of the generated train split: ``fit --data
+stream:stillbox:...`` at the same resolution, generator seed ``data_seed + 1 + seed`` (never
+the generated dataset's seed, so no test scene is streamed), validated on the stream's own 16
+validation scenes; the test split, the constant and the report stay the generated dataset's.
+``--stream-chunk-scenes`` is the number of scenes mixed in one loader worker's shuffle pool
+(every batch is drawn from one pool), ``--stream-samples-per-scene`` the training pairs drawn
+from each rendered scene.
 
 Writes ``OUT/learning_check.json`` and prints one summary line. Re-running reuses the dataset.
 """
@@ -102,7 +113,15 @@ def main() -> int:
                    help="validate (and maybe save best.pt) every N steps (0 = steps / 10)")
     p.add_argument("--loss", default="log_l1", choices=("l1", "log_l1"),
                    help="supervised loss (l1 = the 2017 recipe)")
+    p.add_argument("--stream", action="store_true",
+                   help="train on fresh streamed scenes (the test split stays the dataset's)")
+    p.add_argument("--stream-chunk-scenes", type=int, default=32,
+                   help="with --stream: scenes in one worker's shuffle pool")
+    p.add_argument("--stream-samples-per-scene", type=int, default=40,
+                   help="with --stream: training pairs drawn from each rendered scene")
     a = p.parse_args()
+    if a.stream and (a.stream_chunk_scenes < 1 or a.stream_samples_per_scene < 1):
+        p.error("--stream-chunk-scenes and --stream-samples-per-scene must be >= 1")
     if a.fp32 and (a.bf16 or a.channels_last):
         p.error("--fp32 turns bf16 and channels_last off: drop --bf16 / --channels-last")
     if a.fp32:
@@ -113,8 +132,9 @@ def main() -> int:
     t0 = time.time()
     root = generate(a.out / "data", a.scenes, a.data_seed)
     t_gen = time.time() - t0
+    train_root = stream_spec(a) if a.stream else str(root)
     cfg = run_config(
-        data=DataConfig(root=str(root), workers=a.workers, val_max_pairs=256),
+        data=DataConfig(root=train_root, workers=a.workers, val_max_pairs=256),
         model=ModelConfig(head_init_depth=a.head_init_depth,
                           batch_norm=not a.no_batch_norm),
         optim=OptimConfig(lr=a.lr, schedule="cosine", warmup_steps=50),
@@ -139,10 +159,12 @@ def main() -> int:
     last = evaluate(run / "last.pt", root, split="test")
     base = constant_baseline(root, "test", cfg.data)
     ratio = res["pose_scale"]["abs_rel"] / base["abs_rel"]
+    passed = beats_goal(res["pose_scale"], base)
     curve = val_curve(run / "metrics.csv", "val/abs_rel")
     steps_done = int(load_checkpoint(run / "last.pt", map_location="cpu")["step"])
     report = {
         "scenes": a.scenes, "data_seed": a.data_seed, "seed": a.seed, "steps": a.steps,
+        "train_data": train_root,
         "recipe": cfg.recipe or "(the check's own)", "budget_min": a.budget_min,
         "steps_done": steps_done,
         "loss": cfg.options.loss, "min_gap": cfg.options.min_gap,
@@ -165,18 +187,34 @@ def main() -> int:
         "last_abs_rel_ratio": last["pose_scale"]["abs_rel"] / base["abs_rel"],
         "ratios": {w: {m: r["pose_scale"][m] / base[m] for m in ("abs_rel", "rmse", "a1")}
                    for w, r in (("best", res), ("last", last))},
-        "goal": "ratio <= 0.6", "passed": ratio <= 0.6,
+        "goal": "abs_rel ratio <= 0.6, rmse ratio < 1, a1 ratio > 1", "passed": passed,
     }
     (a.out / "learning_check.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"test Abs Rel (pose scale) {res['pose_scale']['abs_rel']:.4f} (best.pt; last.pt "
           f"{last['pose_scale']['abs_rel']:.4f}) vs constant median "
-          f"{base['abs_rel']:.4f}: ratio {ratio:.3f} ({'PASS' if ratio <= 0.6 else 'FAIL'}); "
+          f"{base['abs_rel']:.4f}: ratio {ratio:.3f}; "
           f"MAE {res['pose_scale']['mae']:.2f} m vs {base['mae']:.2f} m; RMSE "
           f"{res['pose_scale']['rmse']:.2f} m vs {base['rmse']:.2f} m; d<1.25 "
           f"{res['pose_scale']['a1']:.3f} vs {base['a1']:.3f}; "
           f"train {t_train:.0f} s, {report['samples_per_s']} samples/s; largest val Abs Rel "
-          f"jump in the last half {report['max_val_jump_last_half']}")
-    return 0 if ratio <= 0.6 else 1
+          f"jump in the last half {report['max_val_jump_last_half']}: "
+          f"{'PASS' if passed else 'FAIL'} (Abs Rel <= 0.6x, RMSE and d<1.25 beat the constant)")
+    return 0 if passed else 1
+
+
+def beats_goal(scores: dict, constant: dict) -> bool:
+    """The check's goal on one checkpoint's test metrics: Abs Rel at most 0.6x the
+    constant's, RMSE below it and d<1.25 above it (all three: each alone can be gamed)."""
+    return (scores["abs_rel"] <= 0.6 * constant["abs_rel"] and scores["rmse"] < constant["rmse"]
+            and scores["a1"] > constant["a1"])
+
+
+def stream_spec(a: argparse.Namespace) -> str:
+    """The ``fit --data`` value of ``--stream``: the generated dataset's preset and
+    resolution, a generator seed that is never the dataset's (``data_seed + 1 + seed``)."""
+    return (f"stream:stillbox:resolution=64,samples_per_scene={a.stream_samples_per_scene},"
+            f"chunk_scenes={a.stream_chunk_scenes},val_scenes=16,"
+            f"seed={a.data_seed + 1 + a.seed}")
 
 
 def val_curve(metrics_csv: Path, tag: str) -> list[tuple[int, float]]:
