@@ -16,7 +16,6 @@ metrics of both (pose scale: Abs Rel, RMSE, d<1.25).
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 from pathlib import Path
 
@@ -26,9 +25,10 @@ from torch.optim.swa_utils import update_bn
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from trainer.checkpoint import load_checkpoint  # noqa: E402
+from trainer.checkpoint import config_from_checkpoint, load_checkpoint, load_models  # noqa: E402
 from trainer.data.pairs import TrainPairs, load_sequences, pair_input, train_loader  # noqa: E402
-from trainer.eval.evaluate import evaluate, load_for_eval  # noqa: E402
+from trainer.eval.evaluate import evaluate  # noqa: E402
+from trainer.models import build_depthnet  # noqa: E402
 
 METRICS = ("abs_rel", "rmse", "a1")
 
@@ -37,10 +37,11 @@ def restat(checkpoint: Path, data: Path, split: str, batches: int, seed: int) ->
     """The checkpoint's state with DepthNet's BatchNorm statistics re-estimated over
     ``batches`` random training batches (batch = the run's ``train.batch_size``)."""
     state = load_checkpoint(checkpoint, map_location="cpu")
-    models = load_for_eval(checkpoint, torch.device("cpu"))
-    if models.pair is None or models.cfg.method != "supervised":
-        raise ValueError(f"{checkpoint} is not a supervised DepthNet checkpoint")
-    net, cfg = models.pair.__self__, models.cfg  # pair = DepthNet.predict
+    cfg = config_from_checkpoint(state)
+    if cfg.method != "supervised":
+        raise ValueError(f"{checkpoint} is a {cfg.method} checkpoint, not a supervised one")
+    net = build_depthnet(cfg.model)
+    load_models(state, {"depthnet": net}, only=("depthnet",))
     d, o = cfg.data, cfg.options
     pairs = TrainPairs(load_sequences(str(data), split), d.frame_shift, d.max_depth,
                        d.nominal_displacement, seed=seed, swap=o.swap, flips=o.flips,
@@ -48,9 +49,8 @@ def restat(checkpoint: Path, data: Path, split: str, batches: int, seed: int) ->
     loader = train_loader(pairs, cfg.train.batch_size, 0, seed)
     inputs = (pair_input(b, o.stabilized) for _, b in zip(range(batches), loader, strict=False))
     update_bn(inputs, net)
-    new = copy.copy(state)
-    new["models"] = {**state["models"], "depthnet": net.state_dict()}
-    return new
+    state["models"]["depthnet"] = net.state_dict()
+    return state
 
 
 def main() -> int:
