@@ -60,15 +60,20 @@ from trainer.methods.supervised import SupervisedOptions  # noqa: E402
 from trainer.metrics import MetricAccumulator, scaled_metrics  # noqa: E402
 from trainer.recipes import apply_recipe, recipe_names  # noqa: E402
 
+#: The check's world: what generate() writes and what --stream renders (one place, so the two
+#: cannot drift apart).
+PRESET, RESOLUTION = "stillbox", 64
+
 
 def generate(out: Path, scenes: int, seed: int) -> Path:
     if not (out / "dataset.json").is_file():
-        cmd = [sys.executable, "-m", "stillbox_gen", "generate", "--preset", "stillbox",
-               "--scenes", str(scenes), "--resolutions", "64", "--scenes-per-shard", "20",
-               "--seed", str(seed), "--out", str(out), "--quiet", "--workers", "2",
+        cmd = [sys.executable, "-m", "stillbox_gen", "generate", "--preset", PRESET,
+               "--scenes", str(scenes), "--resolutions", str(RESOLUTION),
+               "--scenes-per-shard", "20", "--seed", str(seed), "--out", str(out), "--quiet",
+               "--workers", "2",
                "--set", "output.split_fractions=0.8,0.1,0.1"]
         subprocess.run(cmd, check=True, cwd=ROOT)
-    return out / "64"
+    return out / str(RESOLUTION)
 
 
 def constant_baseline(root: Path, split: str, d: DataConfig) -> dict:
@@ -212,7 +217,8 @@ def beats_goal(scores: dict, constant: dict) -> bool:
 def stream_spec(a: argparse.Namespace) -> str:
     """The ``fit --data`` value of ``--stream``: the generated dataset's preset and
     resolution, a generator seed that is never the dataset's (``data_seed + 1 + seed``)."""
-    return (f"stream:stillbox:resolution=64,samples_per_scene={a.stream_samples_per_scene},"
+    return (f"stream:{PRESET}:resolution={RESOLUTION},"
+            f"samples_per_scene={a.stream_samples_per_scene},"
             f"chunk_scenes={a.stream_chunk_scenes},val_scenes=16,"
             f"seed={a.data_seed + 1 + a.seed}")
 

@@ -28,13 +28,15 @@ def test_stream_is_the_datasets_world_under_another_seed(learning_check, data_se
     a = argparse.Namespace(data_seed=data_seed, seed=seed, stream_chunk_scenes=32,
                            stream_samples_per_scene=40)
     spec = parse_stream_spec(learning_check.stream_spec(a))
-    assert (spec.resolution, spec.chunk_scenes, spec.samples_per_scene) == (64, 32, 40)
+    assert (spec.resolution, spec.chunk_scenes, spec.samples_per_scene) == \
+        (learning_check.RESOLUTION, 32, 40)
     streamed = spec.generator.to_dict()
-    generated = preset_config("stillbox").to_dict()  # what generate() renders at 64 px
+    generated = preset_config(learning_check.PRESET).to_dict()  # what generate() renders
     assert streamed["seed"] != data_seed  # scene rngs come from (seed, index): no test scene
     for key in ("scene", "trajectory", "materials"):
         assert streamed[key] == generated[key], key
-    assert streamed["render"]["resolutions"] == (64,) == tuple(generated["render"]["resolutions"])
+    assert streamed["render"]["resolutions"] == (learning_check.RESOLUTION,) == \
+        tuple(generated["render"]["resolutions"])
     out_s, out_g = streamed["output"], generated["output"]
     assert {k: v for k, v in out_s.items() if k != "split_fractions"} == \
         {k: v for k, v in out_g.items() if k != "split_fractions"}
